@@ -1,0 +1,313 @@
+"""The ``pegboard`` command line: parses arguments, calls one library function, prints with rich.
+
+Exit codes: 0 success, 1 a negative verdict (e.g. a plan that is not executable), 2 bad input.
+Errors are one line naming the file, field and problem; ``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from pydantic import TypeAdapter, ValidationError
+from rich.console import Console
+from rich.table import Table
+
+from pegboard.io import InputError, atomic_write_text, describe_validation_error, load_model
+from pegboard.model import ARTIFACTS, CheckReport, GlobalPlan, LocalPlan, PlanStep, Scene, Suite
+from pegboard.scenes import SUITES, generate_suite, load_suite, suite_json, suite_path, suite_stats
+from pegboard.world import ACTION_TABLE, OracleError, check_global_plan, dry_run, global_plan, unknown_references
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__, pretty_exceptions_enable=False)
+scenes_app = typer.Typer(no_args_is_help=True, help="Benchmark suites and scenes.")
+app.add_typer(scenes_app, name="scenes")
+
+out = Console()
+err = Console(stderr=True)
+
+EXIT_NOT_EXECUTABLE = 1
+EXIT_BAD_INPUT = 2
+
+
+@app.callback()
+def _root(
+    ctx: typer.Context,
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks on errors.")] = False,
+) -> None:
+    ctx.obj = {"debug": debug}
+
+
+def _find_scene(ref: str) -> Scene:
+    """A scene from a JSON file path, or ``SUITE/ID`` / a bare scene id looked up in the committed suites."""
+    path = Path(ref)
+    if path.suffix == ".json" or path.exists():
+        return load_model(path, Scene)
+    suite_name, _, scene_id = ref.rpartition("/")
+    names = [suite_name] if suite_name else list(SUITES)
+    for name in names:
+        try:
+            suite = load_suite(name)
+        except KeyError as e:
+            raise InputError(str(e)) from None
+        for scene in suite.scenes:
+            if scene.id == scene_id:
+                return scene
+    raise InputError(f"{ref}: no such scene file, and no scene with that id in suites {', '.join(names)}")
+
+
+def _load_plan(path: Path, scene: Scene) -> tuple[list[PlanStep], list[str | None]]:
+    """Read a GlobalPlan, a LocalPlan, or a bare JSON list of steps; check it names only scene parts."""
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    steps: list[PlanStep]
+    gids: list[str | None]
+    if isinstance(raw, dict) and "steps" in raw:
+        plan = load_model(path, GlobalPlan)
+        if plan.scene_id != scene.id:
+            raise InputError(f"{path}: scene_id: plan is for scene {plan.scene_id!r}, not {scene.id!r}")
+        steps, gids = [s.step for s in plan.steps], [s.gid for s in plan.steps]
+    elif isinstance(raw, dict) and "nodes" in raw:
+        local = load_model(path, LocalPlan)
+        order = _topological(local)
+        steps, gids = order, [f"{local.pair_id}::{s.id}" for s in order]
+    else:
+        try:
+            steps = TypeAdapter(list[PlanStep]).validate_python(raw)
+        except ValidationError as e:
+            raise InputError(f"{path}: {describe_validation_error(e)}") from None
+        gids = [None] * len(steps)
+    problems = unknown_references(scene, steps)
+    if problems:
+        raise InputError(f"{path}: {problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
+    return steps, gids
+
+
+def _topological(plan: LocalPlan) -> list[PlanStep]:
+    """Nodes of a (validated, acyclic) local plan in a topological order that keeps node order on ties."""
+    edges = plan.chain_edges()
+    indeg = {n.id: 0 for n in plan.nodes}
+    for _, dst in edges:
+        indeg[dst] += 1
+    by_id = {n.id: n for n in plan.nodes}
+    ready = [n.id for n in plan.nodes if indeg[n.id] == 0]
+    order: list[PlanStep] = []
+    while ready:
+        nid = ready.pop(0)
+        order.append(by_id[nid])
+        for src, dst in edges:
+            if src == nid:
+                indeg[dst] -= 1
+                if indeg[dst] == 0:
+                    ready.append(dst)
+    return order
+
+
+def _print_report(report: CheckReport) -> None:
+    verdict = "[bold green]EXECUTABLE[/]" if report.executable else "[bold red]NOT EXECUTABLE[/]"
+    out.print(f"dry run of {report.step_count} steps on scene {report.scene_id}: {verdict}")
+    for e in report.errors:
+        out.print(f"  [red]error[/] {e}")
+    for u in report.unmet:
+        where = u.gid or f"step {u.step_index}"
+        out.print(f"  [red]FAIL[/] {where} {u.step}: unmet {', '.join(u.missing)}")
+    for g in report.goals:
+        mark = "[green]assembled[/]" if g.met else "[red]not assembled[/]"
+        out.print(f"  goal {g.pair_id} {g.token}: {mark}")
+
+
+def _print_scene(scene: Scene) -> None:
+    out.print(f"[bold]{scene.id}[/]  {scene.dependency.value}  variants: {', '.join(v.value for v in scene.variants)}")
+    out.print(f"task ({scene.task.mode.value}): [italic]{scene.task.instruction}[/] -> {', '.join(scene.task.selected_pairs)}")
+    parts = Table("part", "kind", "shape", "size", "mm", "x, y, z (m)", "yaw", "state", box=None)
+    for p in scene.parts:
+        state = []
+        if p.in_gripper:
+            state.append("in gripper")
+        if p.rests_on:
+            state.append(f"{p.rest_relation.value if p.rest_relation else 'on'} on {p.rests_on}")
+        if p.mounted_on:
+            state.append(f"mounted on {p.mounted_on}")
+        parts.add_row(
+            p.id, p.kind.value, p.shape.value, p.size.value, f"{p.nominal_mm:g}",
+            f"{p.pose.x_m:.3f}, {p.pose.y_m:.3f}, {p.pose.z_m:.3f}", f"{p.pose.yaw_deg:g}", "; ".join(state),
+        )
+    out.print(parts)
+    pairs = Table("pair", "type", "male", "female", "goal", box=None)
+    for pair in scene.pairs:
+        pairs.add_row(pair.id, pair.type.value, pair.male, pair.female, "yes" if pair.id in scene.task.selected_pairs else "")
+    out.print(pairs)
+
+
+def _print_plan(plan: GlobalPlan) -> None:
+    table = Table("#", "gid", "step", box=None)
+    for i, s in enumerate(plan.steps, 1):
+        table.add_row(str(i), s.gid, s.step.describe())
+    out.print(f"[bold]{plan.planner}[/] global plan for {plan.scene_id}: {len(plan.steps)} steps")
+    out.print(table)
+
+
+@app.command()
+def schema(name: Annotated[str, typer.Argument(help=f"One of: {', '.join(ARTIFACTS)}.")]) -> None:
+    """Print the JSON Schema of a stage artifact."""
+    if name not in ARTIFACTS:
+        raise InputError(f"unknown schema {name!r}; known: {', '.join(ARTIFACTS)}")
+    out.print_json(json.dumps(ARTIFACTS[name].model_json_schema()))
+
+
+@app.command()
+def actions() -> None:
+    """Print the action table: every action's roles, preconditions and effects."""
+    table = Table("action", "roles", "pre", "add", "delete", box=None)
+    for schema_ in ACTION_TABLE.values():
+        roles = ", ".join(f"{r.name}:{r.source.value}{'' if r.required else '?'}" for r in schema_.roles)
+        table.add_row(
+            schema_.name.value, roles, " ".join(map(str, schema_.pre)), " ".join(map(str, schema_.add)),
+            " ".join(map(str, schema_.delete)),
+        )
+    out.print(table)
+
+
+@app.command()
+def check(
+    scene_file: Annotated[Path, typer.Argument(help="Scene JSON file.")],
+    plan_file: Annotated[Path, typer.Argument(help="GlobalPlan, LocalPlan or list-of-steps JSON file.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the CheckReport as JSON.")] = False,
+) -> None:
+    """Dry-run a plan on the scene's true state. Exit 0 when executable, 1 when not."""
+    scene = load_model(scene_file, Scene)
+    steps, gids = _load_plan(plan_file, scene)
+    report = dry_run(scene, steps, gids=gids)
+    if as_json:
+        out.print_json(report.model_dump_json())
+    else:
+        _print_report(report)
+    raise typer.Exit(0 if report.executable else EXIT_NOT_EXECUTABLE)
+
+
+@app.command()
+def oracle(
+    scene_file: Annotated[Path, typer.Argument(help="Scene JSON file.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the GlobalPlan as JSON.")] = False,
+    output: Annotated[Path | None, typer.Option("--out", "-o", help="Also write the GlobalPlan here.")] = None,
+) -> None:
+    """Print the oracle's minimal global plan for a scene."""
+    scene = load_model(scene_file, Scene)
+    try:
+        plan = global_plan(scene)
+    except OracleError as e:
+        raise InputError(str(e)) from None
+    if output is not None:
+        atomic_write_text(output, plan.model_dump_json(indent=2) + "\n")
+    if as_json:
+        out.print_json(plan.model_dump_json())
+    else:
+        _print_plan(plan)
+
+
+@scenes_app.command("list")
+def scenes_list(suite: Annotated[str, typer.Argument(help=f"Suite: {', '.join(SUITES)}.")]) -> None:
+    """List the scenes of a committed suite."""
+    s = _suite(suite)
+    table = Table("scene", "dependency", "pairs", "task", "variants", box=None)
+    for scene in s.scenes:
+        table.add_row(
+            scene.id, scene.dependency.value, str(len(scene.goal_pairs)), scene.task.instruction,
+            ", ".join(v.value for v in scene.variants),
+        )
+    out.print(table)
+
+
+@scenes_app.command("show")
+def scenes_show(scene: Annotated[str, typer.Argument(help="Scene file, SUITE/ID or a scene id.")]) -> None:
+    """Show a scene: its parts, states and pairs."""
+    _print_scene(_find_scene(scene))
+
+
+@scenes_app.command("export")
+def scenes_export(
+    suite: Annotated[str, typer.Argument(help="Suite name.")],
+    directory: Annotated[Path, typer.Argument(help="Output directory (one JSON file per scene).")],
+) -> None:
+    """Write one JSON file per scene of a suite."""
+    s = _suite(suite)
+    for scene in s.scenes:
+        atomic_write_text(directory / f"{scene.id}.json", scene.model_dump_json(indent=2) + "\n")
+    out.print(f"wrote {len(s.scenes)} scenes to {directory}")
+
+
+@scenes_app.command("stats")
+def scenes_stats(
+    suite: Annotated[str, typer.Argument(help="Suite name.")],
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """Counts of a suite: scenes, independent/dependent split, goal pairs by type, variants."""
+    stats = suite_stats(_suite(suite))
+    if as_json:
+        out.print_json(json.dumps(stats))
+        return
+    table = Table("statistic", "value", box=None)
+    for key, value in stats.items():
+        table.add_row(key, json.dumps(value) if isinstance(value, dict) else str(value))
+    out.print(table)
+
+
+@scenes_app.command("generate")
+def scenes_generate(
+    suite: Annotated[str, typer.Argument(help=f"Suite: {', '.join(SUITES)}.")],
+    seed: Annotated[int | None, typer.Option(help="Seed (default: the suite's documented seed).")] = None,
+    output: Annotated[Path | None, typer.Option("--out", "-o", help="Where to write (default: the committed copy).")] = None,
+) -> None:
+    """Regenerate a suite from its seed and write it (default: over the committed copy)."""
+    if suite not in SUITES:
+        raise InputError(f"unknown suite {suite!r}; known: {', '.join(SUITES)}")
+    target = output or suite_path(suite)
+    s = generate_suite(suite, seed)
+    atomic_write_text(target, suite_json(s))
+    out.print(f"wrote suite {suite} ({len(s.scenes)} scenes, seed {s.seed}) to {target}")
+
+
+def _suite(name: str) -> Suite:
+    try:
+        return load_suite(name)
+    except KeyError as e:
+        raise InputError(str(e).strip("'\"")) from None
+
+
+@app.command()
+def demo(scene: Annotated[str, typer.Option(help="Scene to demo (SUITE/ID or file).")] = "bench100/b100_d01") -> None:
+    """Show a benchmark scene, plan it with the oracle and check the plan with the dry run."""
+    s = _find_scene(scene)
+    _print_scene(s)
+    plan = global_plan(s)
+    out.print()
+    _print_plan(plan)
+    out.print()
+    report = check_global_plan(s, plan)
+    _print_report(report)
+    raise typer.Exit(0 if report.executable else EXIT_NOT_EXECUTABLE)
+
+
+def main() -> None:
+    """Console-script entry point: input errors become one line on stderr and exit code 2."""
+    debug = "--debug" in sys.argv[1:]
+    try:
+        app()
+    except InputError as e:
+        if debug:
+            raise
+        err.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True, markup=True)
+        sys.exit(EXIT_BAD_INPUT)
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

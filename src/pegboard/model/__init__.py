@@ -1,0 +1,70 @@
+"""The typed data model every stage imports and none owns.
+
+Re-exports the public models; :data:`ARTIFACTS` maps the names accepted by ``pegboard schema NAME``.
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel
+
+from pegboard.model.common import SCHEMA_VERSION, Artifact, Pose, StrictModel
+from pegboard.model.observation import (
+    SEMANTIC_GROUPS,
+    Category,
+    Instance,
+    Observation,
+    SemanticGroup,
+    groups_for,
+)
+from pegboard.model.plan import (
+    BASIC_ACTIONS,
+    SUPPORTIVE_ACTIONS,
+    ActionName,
+    Attempt,
+    CheckReport,
+    ComponentState,
+    EndEffector,
+    GlobalPlan,
+    GlobalStep,
+    GoalStatus,
+    LocalPlan,
+    PlanSource,
+    PlanStep,
+    UnmetPrecondition,
+    WorldState,
+)
+from pegboard.model.scene import (
+    Dependency,
+    Pair,
+    PairType,
+    Part,
+    PartKind,
+    RestRelation,
+    Scene,
+    Shape,
+    SizeClass,
+    Suite,
+    Task,
+    TaskMode,
+    Variant,
+)
+
+ARTIFACTS: dict[str, type[BaseModel]] = {
+    "scene": Scene,
+    "suite": Suite,
+    "observation": Observation,
+    "world-state": WorldState,
+    "local-plan": LocalPlan,
+    "global-plan": GlobalPlan,
+    "check-report": CheckReport,
+}
+"""Name -> model for every artifact that can be exported as JSON Schema."""
+
+__all__ = [
+    "ARTIFACTS", "BASIC_ACTIONS", "SCHEMA_VERSION", "SEMANTIC_GROUPS", "SUPPORTIVE_ACTIONS",
+    "ActionName", "Artifact", "Attempt", "Category", "CheckReport", "ComponentState", "Dependency",
+    "EndEffector", "GlobalPlan", "GlobalStep", "GoalStatus", "Instance", "LocalPlan", "Observation",
+    "Pair", "PairType", "Part", "PartKind", "PlanSource", "PlanStep", "Pose", "RestRelation", "Scene",
+    "SemanticGroup", "Shape", "SizeClass", "StrictModel", "Suite", "Task", "TaskMode",
+    "UnmetPrecondition", "Variant", "WorldState", "groups_for",
+]

@@ -1,0 +1,10 @@
+"""Parts catalogue, procedural scene generator and the committed benchmark suites."""
+
+from pegboard.scenes.catalogue import CATALOGUE, CLEARANCE_MM, CatalogueEntry
+from pegboard.scenes.generator import GenerationError, SceneSpec, generate_scene
+from pegboard.scenes.suites import SUITES, generate_suite, load_suite, s0_ref, suite_json, suite_path, suite_stats
+
+__all__ = [
+    "CATALOGUE", "CLEARANCE_MM", "SUITES", "CatalogueEntry", "GenerationError", "SceneSpec", "generate_scene",
+    "generate_suite", "load_suite", "s0_ref", "suite_json", "suite_path", "suite_stats",
+]

@@ -1,0 +1,140 @@
+"""Benchmark suites: how each is generated, and loading the committed copies from ``data/suites``.
+
+The committed JSON files are the benchmark; the generator only reproduces them. A test regenerates every suite
+and compares bytes, so a code change that would silently shift the benchmark fails loudly instead.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import Counter
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+
+from pegboard.model import Dependency, PairType, Scene, Suite, TaskMode, Variant
+from pegboard.scenes.generator import SceneSpec, generate_scene
+
+BENCH100_SEED = 20260
+TRAIN_SEED = 7100
+S0_REF_ID = "S0_ref"
+
+
+def s0_ref() -> Scene:
+    """The canonical baseline scene S0_ref: one independent circle peg-in-hole in the standard state."""
+    spec = SceneSpec(
+        scene_id=S0_REF_ID,
+        n_pairs=1,
+        pair_types=(PairType.CIRCLE_PEG_IN_HOLE,),
+        forced_variant=Variant.BASELINE,
+    )
+    return generate_scene(spec, seed=0)
+
+
+def _bench100(seed: int) -> list[Scene]:
+    rng = random.Random(seed)
+    specs: list[SceneSpec] = []
+    # 77 independent scenes: mostly "assemble everything", some same-category and attribute-paired tasks.
+    modes = [TaskMode.MACRO] * 55 + [TaskMode.CATEGORY] * 14 + [TaskMode.ATTRIBUTE] * 8
+    rng.shuffle(modes)
+    for i, mode in enumerate(modes):
+        n = {TaskMode.MACRO: rng.choice((4, 5, 6, 6, 7)), TaskMode.CATEGORY: rng.choice((5, 6, 7)),
+             TaskMode.ATTRIBUTE: rng.choice((3, 4))}[mode]
+        specs.append(SceneSpec(scene_id=f"b100_i{i + 1:02d}", n_pairs=n, mode=mode))
+    for i in range(23):
+        specs.append(
+            SceneSpec(scene_id=f"b100_d{i + 1:02d}", n_pairs=rng.choice((3, 4, 5, 5, 6)), dependency=Dependency.DEPENDENT)
+        )
+    return [generate_scene(spec, seed * 1000 + k) for k, spec in enumerate(specs)]
+
+
+def _train(seed: int) -> list[Scene]:
+    """The paper's training set for JS-Trans: 8 baseline and 45 variant single-pair scenes."""
+    rng = random.Random(seed)
+    scenes: list[Scene] = []
+    for i in range(8):
+        spec = SceneSpec(scene_id=f"train_base{i + 1:02d}", n_pairs=1, forced_variant=Variant.BASELINE,
+                         pair_types=(PairType.CIRCLE_PEG_IN_HOLE,))
+        scenes.append(generate_scene(spec, seed * 1000 + i))
+    variants = [Variant.NONSTANDARD_POSE, Variant.GRIPPER_HOLDING, Variant.STACKING, Variant.MISALIGNED]
+    for i in range(45):
+        variant = variants[i % len(variants)]
+        types = (
+            (PairType.HEXAGON_PEG_IN_HOLE, PairType.SQUARE_PEG_IN_HOLE)
+            if variant is Variant.MISALIGNED
+            else tuple(PairType)
+        )
+        spec = SceneSpec(scene_id=f"train_var{i + 1:02d}", n_pairs=1, forced_variant=variant,
+                         pair_types=tuple(rng.sample(types, len(types))))
+        scenes.append(generate_scene(spec, seed * 1000 + 100 + i))
+    return scenes
+
+
+SUITES: dict[str, tuple[int, Callable[[int], list[Scene]]]] = {
+    "bench100": (BENCH100_SEED, _bench100),
+    "train": (TRAIN_SEED, _train),
+    "s0_ref": (0, lambda _seed: [s0_ref()]),
+}
+"""Suite name -> (seed, scene factory)."""
+
+
+def generate_suite(name: str, seed: int | None = None) -> Suite:
+    """Regenerate a suite (the committed copy is what benchmarks use; see :func:`load_suite`)."""
+    if name not in SUITES:
+        raise KeyError(f"unknown suite {name!r}; known: {', '.join(SUITES)}")
+    default_seed, factory = SUITES[name]
+    used = default_seed if seed is None else seed
+    return Suite(
+        name=name,
+        seed=used,
+        generator=f"pegboard scenes generate {name} --seed {used}",
+        scenes=factory(used),
+    )
+
+
+def suite_path(name: str) -> Path:
+    """Where the committed copy of a suite lives (inside the installed package's data)."""
+    return Path(str(resources.files("pegboard") / "data" / "suites" / f"{name}.json"))
+
+
+def load_suite(name: str) -> Suite:
+    """Load the committed copy of a suite."""
+    path = suite_path(name)
+    if not path.exists():
+        raise KeyError(f"unknown suite {name!r}: {path} does not exist; known: {', '.join(SUITES)}")
+    return Suite.model_validate_json(path.read_text(encoding="utf-8"))
+
+
+def suite_json(suite: Suite) -> str:
+    """Canonical JSON text of a suite (what is committed; stable across runs)."""
+    return suite.model_dump_json(indent=1) + "\n"
+
+
+def suite_stats(suite: Suite) -> dict[str, object]:
+    """Counts that describe a suite: scenes, dependency split, goal pairs by type, variants, task modes."""
+    pair_types: Counter[str] = Counter()
+    variants: Counter[str] = Counter()
+    modes: Counter[str] = Counter()
+    deps: Counter[str] = Counter()
+    parts = 0
+    for scene in suite.scenes:
+        deps[scene.dependency.value] += 1
+        modes[scene.task.mode.value] += 1
+        parts += len(scene.parts)
+        for v in scene.variants:
+            variants[v.value] += 1
+        for pair in scene.goal_pairs:
+            pair_types[pair.type.value] += 1
+    n_pairs = sum(pair_types.values())
+    return {
+        "suite": suite.name,
+        "scenes": len(suite.scenes),
+        "independent": deps.get("independent", 0),
+        "dependent": deps.get("dependent", 0),
+        "goal_pairs": n_pairs,
+        "pairs_per_scene": round(n_pairs / max(1, len(suite.scenes)), 2),
+        "parts": parts,
+        "pair_types": dict(sorted(pair_types.items())),
+        "variants": dict(sorted(variants.items())),
+        "task_modes": dict(sorted(modes.items())),
+    }

@@ -1,0 +1,287 @@
+"""The action table: preconditions and effects of every action, written once, as data.
+
+Everything that reasons about actions reads this table: the dry-run checker, the oracle planner, the
+rule-based sanity checks, TOPO's Pre/Eff extraction, the PDDL/HTN baselines' domain and the behaviour-tree
+preconditions. Do not restate these semantics anywhere else; derive from :data:`ACTION_TABLE`.
+
+Each action has *roles* (variables) bound either from the plan step (its ``target`` or a named param that
+holds a part id) or from the current state (the part the target rests on, the part in the gripper).
+Preconditions, add and delete lists are token templates over those roles. A template that mentions an
+optional role left unbound is skipped (e.g. picking a part that rests on nothing clears nothing).
+Preconditions are all positive; negation is expressed with complementary tokens (aligned/misaligned).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+from pegboard.model import ActionName, PartKind, PlanStep
+from pegboard.world.tokens import TOKEN_ARITY, State, Token
+
+
+class RoleSource(str, Enum):
+    """Where a role's part id comes from when an action is grounded."""
+
+    TARGET = "target"
+    """The step's ``target`` field."""
+    PARAM = "param"
+    """A step param whose value is a part id (the role's ``param`` name)."""
+    SUPPORT = "support"
+    """The part the target rests on in the current state (``on(target, s)``), if any."""
+    HELD = "held"
+    """The part in the gripper in the current state, if any."""
+
+
+@dataclass(frozen=True)
+class Role:
+    """One variable of an action schema."""
+
+    name: str
+    source: RoleSource
+    kinds: frozenset[PartKind]
+    param: str | None = None
+    required: bool = True
+
+
+@dataclass(frozen=True)
+class Template:
+    """A token with role names in place of part ids, e.g. ``holding(m)``."""
+
+    key: str
+    roles: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if TOKEN_ARITY.get(self.key) != len(self.roles):
+            raise ValueError(f"template {self.key}{self.roles} does not match the token table")
+
+    def ground(self, binding: dict[str, str | None]) -> Token | None:
+        """The token for this binding, or None when a role is unbound (optional role absent)."""
+        args = [binding.get(r) for r in self.roles]
+        if any(a is None for a in args):
+            return None
+        return Token(self.key, tuple(a for a in args if a is not None))
+
+    def __str__(self) -> str:
+        return self.key if not self.roles else f"{self.key}({','.join(self.roles)})"
+
+
+def _t(text: str) -> Template:
+    token = Token.parse(text)
+    return Template(token.key, token.args)
+
+
+@dataclass(frozen=True)
+class ActionSchema:
+    """Preconditions and effects of one action, plus the dry-run message of the paper's Table II."""
+
+    name: ActionName
+    roles: tuple[Role, ...]
+    pre: tuple[Template, ...]
+    add: tuple[Template, ...]
+    delete: tuple[Template, ...]
+    fail_message: str
+    description: str
+
+    def role(self, name: str) -> Role:
+        """Look up a role by name."""
+        for r in self.roles:
+            if r.name == name:
+                return r
+        raise KeyError(f"action {self.name.value} has no role {name!r}")
+
+
+_MOVABLE = frozenset({PartKind.PEG, PartKind.GEAR})
+_PLACED = frozenset({PartKind.PEG, PartKind.GEAR, PartKind.HOLE, PartKind.SHAFT})
+_FEMALE = frozenset({PartKind.HOLE, PartKind.SHAFT, PartKind.GEAR})
+
+
+def _schema(
+    name: ActionName, roles: tuple[Role, ...], pre: str, add: str, delete: str, fail: str, description: str
+) -> ActionSchema:
+    split = lambda s: tuple(_t(x) for x in s.split()) if s else ()  # noqa: E731
+    schema = ActionSchema(name, roles, split(pre), split(add), split(delete), fail, description)
+    names = {r.name for r in roles}
+    for tpl in (*schema.pre, *schema.add, *schema.delete):
+        unknown = set(tpl.roles) - names
+        if unknown:
+            raise ValueError(f"{name.value}: template {tpl} uses unknown roles {unknown}")
+    return schema
+
+
+ACTION_TABLE: dict[ActionName, ActionSchema] = {
+    s.name: s
+    for s in (
+        _schema(
+            ActionName.LOCALIZE,
+            (Role("x", RoleSource.TARGET, _PLACED),),
+            pre="",
+            add="localized(x)",
+            delete="",
+            fail="FAIL: Invalid parameters",
+            description="Visually servo the wrist camera onto x and record its pose.",
+        ),
+        _schema(
+            ActionName.PICK,
+            (
+                Role("x", RoleSource.TARGET, _MOVABLE),
+                Role("s", RoleSource.SUPPORT, frozenset(PartKind) - {PartKind.GRIPPER}, required=False),
+            ),
+            pre="localized(x) gripper_free clear(x) movable(x)",
+            add="holding(x) clear(s)",
+            delete="gripper_free localized(x) on(x,s)",
+            fail="FAIL: Preconditions unmet",
+            description="Grasp x; if x rested on s, s becomes clear. x's recorded pose is consumed.",
+        ),
+        _schema(
+            ActionName.INSERT,
+            (
+                Role("m", RoleSource.TARGET, _MOVABLE),
+                Role("f", RoleSource.PARAM, _FEMALE, param="into"),
+            ),
+            pre="holding(m) localized(f) clear(f) fixed(f) aligned(f) fits(m,f)",
+            add="inserted(m,f) fixed(m) gripper_free",
+            delete="holding(m) movable(m) clear(f)",
+            fail="FAIL: Insert preconditions unmet",
+            description="Insert the held male m into (or mount it onto) the female f, then open.",
+        ),
+        _schema(
+            ActionName.RELEASE,
+            (Role("x", RoleSource.TARGET, _MOVABLE),),
+            pre="holding(x)",
+            add="gripper_free",
+            delete="holding(x)",
+            fail="FAIL: Release invalid/wasteful",
+            description="Place the held part x in a free zone of the table and open.",
+        ),
+        _schema(
+            ActionName.REMOVE,
+            (
+                Role("x", RoleSource.TARGET, _PLACED),
+                Role("b", RoleSource.PARAM, _MOVABLE, param="blocker"),
+            ),
+            pre="gripper_free on(b,x) clear(b) movable(b)",
+            add="clear(x)",
+            delete="on(b,x)",
+            fail="FAIL: Remove preconditions unmet",
+            description="Clear x by moving its blocker b away (localize, pick, release of b).",
+        ),
+        _schema(
+            ActionName.ALIGN,
+            (
+                Role("f", RoleSource.TARGET, frozenset({PartKind.HOLE})),
+                Role("m", RoleSource.HELD, _MOVABLE),
+            ),
+            pre="holding(m) localized(f) misaligned(f)",
+            add="aligned(f)",
+            delete="misaligned(f)",
+            fail="FAIL: Alignment sequence error",
+            description="Rotate the held part m by the minimal angle that matches hole f's symmetry.",
+        ),
+    )
+}
+"""The one source of truth for action semantics."""
+
+
+class GroundingError(ValueError):
+    """A step cannot be grounded: unknown part, wrong kind of part for a role, missing role param."""
+
+
+def held_part(state: State) -> str | None:
+    """The part the gripper holds in ``state``, if any."""
+    for t in state:
+        if t.key == "holding":
+            return t.args[0]
+    return None
+
+
+def support_of(state: State, part: str) -> str | None:
+    """The part ``part`` rests on in ``state``, if any."""
+    for t in state:
+        if t.key == "on" and t.args[0] == part:
+            return t.args[1]
+    return None
+
+
+@dataclass(frozen=True)
+class GroundAction:
+    """An action schema with its roles bound to part ids, and its ground pre/add/delete sets."""
+
+    name: ActionName
+    binding: tuple[tuple[str, str | None], ...]
+    pre: frozenset[Token]
+    add: frozenset[Token]
+    delete: frozenset[Token]
+    unbound_required: tuple[str, ...] = ()
+
+    def missing(self, state: State) -> list[str]:
+        """Preconditions false in ``state``, as strings; an unbound required role shows as ``key(?)``."""
+        out = sorted(str(t) for t in self.pre - state)
+        bound = dict(self.binding)
+        for tpl in ACTION_TABLE[self.name].pre:
+            if any(r in self.unbound_required for r in tpl.roles):
+                out.append(f"{tpl.key}({','.join(bound.get(r) or '?' for r in tpl.roles)})")
+        return out
+
+    def apply(self, state: State) -> State:
+        """STRIPS successor: (state - delete) | add. Does not check preconditions."""
+        return frozenset((state - self.delete) | self.add)
+
+
+def ground(step: PlanStep, state: State, kinds: dict[str, PartKind]) -> GroundAction:
+    """Bind a plan step's roles against ``state``; ``kinds`` maps every known part id to its kind.
+
+    Raises :class:`GroundingError` naming the step and role when a part id is unknown, of the wrong kind,
+    or a required role param is missing.
+    """
+    schema = ACTION_TABLE[step.action]
+    binding: dict[str, str | None] = {}
+    unbound: list[str] = []
+    for role in schema.roles:
+        value: str | None
+        if role.source is RoleSource.TARGET:
+            value = step.target
+        elif role.source is RoleSource.PARAM:
+            raw = step.params.get(role.param or role.name)
+            if raw is None:
+                raise GroundingError(f"{step.describe()}: missing param {role.param!r} (a part id)")
+            if not isinstance(raw, str):
+                raise GroundingError(f"{step.describe()}: param {role.param!r} must be a part id string")
+            value = raw
+        elif role.source is RoleSource.SUPPORT:
+            value = support_of(state, step.target)
+        else:
+            value = held_part(state)
+        if value is not None:
+            if value not in kinds:
+                raise GroundingError(f"{step.describe()}: unknown part id {value!r}")
+            if kinds[value] not in role.kinds:
+                allowed = "/".join(sorted(k.value for k in role.kinds))
+                raise GroundingError(
+                    f"{step.describe()}: role {role.name} must be a {allowed}, {value!r} is a {kinds[value].value}"
+                )
+        elif role.required:
+            unbound.append(role.name)
+        binding[role.name] = value
+
+    def ground_all(templates: tuple[Template, ...]) -> frozenset[Token]:
+        return frozenset(t for t in (tpl.ground(binding) for tpl in templates) if t is not None)
+
+    return GroundAction(
+        name=step.action,
+        binding=tuple(binding.items()),
+        pre=ground_all(schema.pre),
+        add=ground_all(schema.add),
+        delete=ground_all(schema.delete),
+        unbound_required=tuple(unbound),
+    )
+
+
+def step_for(action: ActionName, target: str, step_id: str, **roles: str) -> PlanStep:
+    """Build a plan step for ``action`` on ``target`` with the action's role params (e.g. ``into=``)."""
+    schema = ACTION_TABLE[action]
+    allowed = {r.param for r in schema.roles if r.source is RoleSource.PARAM}
+    extra = set(roles) - allowed
+    if extra:
+        raise ValueError(f"{action.value} takes no role params {sorted(extra)}")
+    return PlanStep(id=step_id, action=action, target=target, params=dict(roles))

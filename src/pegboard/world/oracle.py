@@ -1,0 +1,297 @@
+"""Oracle planner: minimal step sequences found by A* search over symbolic states.
+
+Successors are every applicable grounding of the action table, so an oracle plan is executable by
+construction. The heuristic (:func:`lower_bound`) counts actions that any plan must still take and is
+admissible, so A* returns a minimal plan; tests confirm this against exhaustive breadth-first search on small
+scenes. Ties in f are broken towards deeper nodes, then by a deterministic action order, so plans are
+reproducible and the search stays near-linear on independent pairs (whose interleavings all tie).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from collections import deque
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+
+from pegboard.model import ActionName, GlobalPlan, GlobalStep, LocalPlan, Pair, PartKind, PlanSource, PlanStep, Scene
+from pegboard.world.actions import ACTION_TABLE, GroundAction, GroundingError, RoleSource, ground, held_part, support_of
+from pegboard.world.state import goal_token, initial_state, part_kinds
+from pegboard.world.tokens import State, Token
+
+DEFAULT_MAX_EXPANSIONS = 200_000
+"""Search budget; bench100 scenes need a few hundred expansions each."""
+
+
+DEAD_END = 1 << 20
+"""Heuristic value of a state from which no plan can reach the goals."""
+
+
+class OracleError(RuntimeError):
+    """The oracle found no plan (the scene is unsolvable) or ran out of its search budget."""
+
+
+@dataclass(frozen=True)
+class _Move:
+    step: PlanStep
+    action: GroundAction
+
+
+class _Grounder:
+    """Enumerates applicable moves for one scene, caching plan steps and groundings.
+
+    A grounding depends on the state only through the target's support and the held part, so it is cached
+    under (step, support, held); this keeps A* from rebuilding the same objects thousands of times.
+    """
+
+    def __init__(self, scene: Scene) -> None:
+        self.kinds = part_kinds(scene)
+        self.parts = sorted(p.id for p in scene.parts if p.kind is not PartKind.GRIPPER)
+        self._steps: dict[tuple[str, str, str], PlanStep] = {}
+        self._ground: dict[tuple[tuple[str, str, str], str | None, str | None], GroundAction | None] = {}
+
+    def _step(self, action: ActionName, target: str, param: str = "", value: str = "") -> tuple[str, str, str]:
+        key = (action.value, target, value)
+        if key not in self._steps:
+            params: dict[str, str | float | int | bool | list[float]] = {param: value} if param else {}
+            self._steps[key] = PlanStep(id="s", action=action, target=target, params=params)
+        return key
+
+    def _candidates(self, state: State) -> Iterator[tuple[str, str, str]]:
+        held = held_part(state)
+        for x in self.parts:
+            kind = self.kinds[x]
+            for action in (ActionName.LOCALIZE, ActionName.PICK, ActionName.ALIGN):
+                target_role = next(r for r in ACTION_TABLE[action].roles if r.source is RoleSource.TARGET)
+                if kind in target_role.kinds:
+                    yield self._step(action, x)
+        if held is not None:
+            yield self._step(ActionName.RELEASE, held)
+            for f in self.parts:
+                yield self._step(ActionName.INSERT, held, "into", f)
+        for t in sorted(state):
+            if t.key == "on":
+                yield self._step(ActionName.REMOVE, t.args[1], "blocker", t.args[0])
+
+    def applicable(self, state: State) -> list[_Move]:
+        """All steps whose roles ground and whose preconditions hold in ``state``, in a deterministic order."""
+        held = held_part(state)
+        moves: list[_Move] = []
+        for key in self._candidates(state):
+            step = self._steps[key]
+            cache_key = (key, support_of(state, step.target), held)
+            if cache_key not in self._ground:
+                try:
+                    self._ground[cache_key] = ground(step, state, self.kinds)
+                except GroundingError:
+                    self._ground[cache_key] = None
+            action = self._ground[cache_key]
+            if action is None or action.unbound_required or not action.pre <= state:
+                continue
+            moves.append(_Move(step, action))
+        return moves
+
+
+def lower_bound(state: State, goals: Sequence[Pair]) -> int:
+    """Admissible estimate of the steps still needed to make every goal token true.
+
+    Counts, for unmet goals: one insert each; one pick per male not in the gripper; one localize per part that
+    must be localized (a male to pick, a female to insert into, and again for a female that is itself an
+    unmet male, since picking consumes its pose); one align per misaligned female; one action per blocker
+    that no counted pick will move; one release if the gripper holds a part no unmet goal inserts.
+    """
+    unmet = [p for p in goals if goal_token(p) not in state]
+    if not unmet:
+        return 0
+    # Dead ends: a goal male fixed somewhere else, or a goal female already taken by another part. No action
+    # undoes an insert, so no plan can recover; pruning these keeps A* off long plateaus of hopeless states.
+    occupied = {t.args[1] for t in state if t.key == "inserted"}
+    for p in unmet:
+        if Token("movable", (p.male,)) not in state or p.female in occupied:
+            return DEAD_END
+    held = held_part(state)
+    males = {p.male for p in unmet}
+    # A female that is not fixed yet (a hub gear still loose) must itself be mounted by some insert first:
+    # count it like a male (its pick, its localizes) plus that insert.
+    implied = {p.female for p in unmet if Token("fixed", (p.female,)) not in state} - males
+    males |= implied
+    count = len(unmet) + len(implied) + sum(1 for m in males if m != held)  # inserts + picks
+    need_clear: list[str] = []
+    for part in sorted({p.male for p in unmet} | {p.female for p in unmet}):
+        localized = Token("localized", (part,)) in state
+        is_male = part in males
+        is_female = any(p.female == part for p in unmet)
+        if is_male and part != held and not localized:
+            count += 1
+        if is_female and (not localized or is_male):
+            count += 1
+        if (is_male and part != held) or is_female:
+            need_clear.append(part)
+    count += sum(1 for p in unmet if Token("misaligned", (p.female,)) in state)
+    resting_on: dict[str, list[str]] = {}
+    for t in state:
+        if t.key == "on":
+            resting_on.setdefault(t.args[1], []).append(t.args[0])
+    seen = set(need_clear)
+    queue = deque(need_clear)
+    while queue:
+        lower = queue.popleft()
+        for upper in resting_on.get(lower, []):
+            if upper not in males:
+                count += 1
+            if upper not in seen:
+                seen.add(upper)
+                queue.append(upper)
+    if held is not None and held not in males:
+        count += 1
+    return count
+
+
+def search(
+    scene: Scene,
+    goals: Sequence[Pair],
+    *,
+    start: State | None = None,
+    max_expansions: int = DEFAULT_MAX_EXPANSIONS,
+) -> list[PlanStep]:
+    """A* from ``start`` (default: the scene's true initial state) to a state where every goal holds.
+
+    Among equally short plans it prefers ones that finish a pair before starting the next (a step that
+    continues the previous step's pair wins ties), which is both more readable and kinder to execution.
+    """
+    state0 = initial_state(scene) if start is None else start
+    grounder = _Grounder(scene)
+    goal_set = frozenset(goal_token(p) for p in goals)
+    pair_of_part = {pid: p.id for p in goals for pid in (p.male, p.female)}
+
+    def pair_of(step: PlanStep) -> str | None:
+        ids = [step.target, *(v for v in step.params.values() if isinstance(v, str))]
+        return next((pair_of_part[i] for i in ids if i in pair_of_part), None)
+
+    counter = itertools.count()
+    frontier: list[tuple[int, int, int, int, State]] = [(lower_bound(state0, goals), 0, 0, next(counter), state0)]
+    parent: dict[State, tuple[State, PlanStep] | None] = {state0: None}
+    focus: dict[State, str | None] = {state0: None}
+    best_g: dict[State, int] = {state0: 0}
+    expansions = 0
+    while frontier:
+        _, neg_g, _, _, state = heapq.heappop(frontier)
+        g = -neg_g
+        if g > best_g[state]:
+            continue
+        if goal_set <= state:
+            return _reconstruct(parent, state)
+        expansions += 1
+        if expansions > max_expansions:
+            raise OracleError(f"scene {scene.id}: oracle search exceeded {max_expansions} expansions")
+        for move in grounder.applicable(state):
+            nxt = move.action.apply(state)
+            if g + 1 < best_g.get(nxt, 1 << 30):
+                h = lower_bound(nxt, goals)
+                if h >= DEAD_END:
+                    continue
+                step_pair = pair_of(move.step)
+                switch = int(focus[state] is not None and step_pair is not None and step_pair != focus[state])
+                best_g[nxt] = g + 1
+                parent[nxt] = (state, move.step)
+                focus[nxt] = step_pair or focus[state]
+                heapq.heappush(frontier, (g + 1 + h, -(g + 1), switch, next(counter), nxt))
+    raise OracleError(f"scene {scene.id}: no plan reaches {', '.join(sorted(map(str, goal_set)))}")
+
+
+def _reconstruct(parent: dict[State, tuple[State, PlanStep] | None], state: State) -> list[PlanStep]:
+    steps: list[PlanStep] = []
+    link = parent[state]
+    while link is not None:
+        prev, step = link
+        steps.append(step)
+        link = parent[prev]
+    steps.reverse()
+    return [s.model_copy(update={"id": f"v{i + 1}"}) for i, s in enumerate(steps)]
+
+
+def exhaustive_min_length(scene: Scene, goals: Sequence[Pair], *, max_depth: int = 14) -> int | None:
+    """Length of a shortest plan by plain breadth-first search (no heuristic); for verifying minimality."""
+    state0 = initial_state(scene)
+    grounder = _Grounder(scene)
+    goal_set = frozenset(goal_token(p) for p in goals)
+    frontier = {state0}
+    seen = {state0}
+    for depth in range(max_depth + 1):
+        if any(goal_set <= s for s in frontier):
+            return depth
+        nxt_frontier: set[State] = set()
+        for state in frontier:
+            for move in grounder.applicable(state):
+                nxt = move.action.apply(state)
+                if nxt not in seen:
+                    seen.add(nxt)
+                    nxt_frontier.add(nxt)
+        frontier = nxt_frontier
+    return None
+
+
+def prerequisite_pairs(scene: Scene, pair: Pair) -> list[Pair]:
+    """Goal pairs that must be assembled before ``pair`` can be: those whose male is its female, recursively
+    (a gear goes onto a hub gear that another goal pair mounts first)."""
+    out: list[Pair] = []
+    female = pair.female
+    while True:
+        pre = next((p for p in scene.goal_pairs if p.male == female and p not in out and p.id != pair.id), None)
+        if pre is None:
+            return list(reversed(out))
+        out.append(pre)
+        female = pre.female
+
+
+def local_plan(scene: Scene, pair: Pair) -> LocalPlan:
+    """The minimal local plan of one pair (ground truth for the prune metrics of Table III).
+
+    Planned from the true initial state for this pair's goal alone, except that goal pairs it structurally
+    depends on (see :func:`prerequisite_pairs`) are first assembled by their own oracle plans: a local plan
+    owns its pair's steps, and cross-pair ordering is the global stage's job.
+    """
+    start = initial_state(scene)
+    prereqs = prerequisite_pairs(scene, pair)
+    if prereqs:
+        kinds = part_kinds(scene)
+        for step in search(scene, prereqs):
+            start = ground(step, start, kinds).apply(start)
+    steps = search(scene, [pair], start=start)
+    return LocalPlan(pair_id=pair.id, nodes=steps, source=PlanSource.ORACLE)
+
+
+def _touches(step: PlanStep, pair: Pair) -> bool:
+    ids = {step.target} | {v for v in step.params.values() if isinstance(v, str)}
+    return bool(ids & {pair.male, pair.female})
+
+
+def attribute_steps(steps: Sequence[PlanStep], goals: Sequence[Pair]) -> list[str]:
+    """Assign each step of a global sequence to a pair: the pair of the next insert that involves the step's
+    parts, else the pair of the next insert at all, else the last goal pair."""
+    inserts = [
+        (i, next((p for p in goals if p.male == s.target and p.female == s.params.get("into")), None))
+        for i, s in enumerate(steps)
+        if s.action is ActionName.INSERT
+    ]
+    owners: list[str] = []
+    for i, step in enumerate(steps):
+        later = [p for j, p in inserts if j >= i and p is not None]
+        owner = next((p for p in later if _touches(step, p)), later[0] if later else None)
+        owners.append(owner.id if owner else goals[-1].id)
+    return owners
+
+
+def global_plan(scene: Scene, *, planner: str = "oracle") -> GlobalPlan:
+    """The minimal global sequence for the scene's task, with global ids ``pair::v<n>``."""
+    goals = scene.goal_pairs
+    steps = search(scene, goals)
+    owners = attribute_steps(steps, goals)
+    counters: dict[str, int] = {}
+    out: list[GlobalStep] = []
+    for step, owner in zip(steps, owners, strict=True):
+        counters[owner] = counters.get(owner, 0) + 1
+        node = step.model_copy(update={"id": f"v{counters[owner]}"})
+        out.append(GlobalStep(gid=f"{owner}::{node.id}", pair_id=owner, step=node))
+    return GlobalPlan(scene_id=scene.id, planner=planner, steps=out)
