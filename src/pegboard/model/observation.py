@@ -125,7 +125,9 @@ class Instance(StrictModel):
     logits: dict[str, dict[str, float]] | None = Field(
         default=None, description="Raw label logits z_{t,i,l} before the group softmax (ablation A3.2)."
     )
+    stub_mm: float | None = Field(default=None, gt=0, description="Estimated stub width of a hub gear.")
     rests_on: str | None = Field(default=None, description="Instance this one was seen resting on/occluding.")
+    mounted_on: str | None = Field(default=None, description="Instance this gear was seen mounted on.")
 
     @model_validator(mode="after")
     def _groups_match_registry(self) -> Instance:

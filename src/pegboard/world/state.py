@@ -31,11 +31,14 @@ def is_misaligned(part: Part) -> bool:
     return part.kind is PartKind.HOLE and abs(yaw_offset_deg(part.shape, part.pose.yaw_deg)) > ALIGN_TOLERANCE_DEG
 
 
-def fits(male: Part, female: Part) -> bool:
-    """Static geometric compatibility of a male with a female (shape family and clearance)."""
+def fits(male: Part, female: Part, *, tolerance_mm: float = 0.0) -> bool:
+    """Static geometric compatibility of a male with a female (shape family and clearance).
+
+    ``tolerance_mm`` widens the accepted clearance window on both sides, for sizes estimated by perception.
+    """
 
     def clearance_ok(inner: float, outer: float) -> bool:
-        return 0.0 < outer - inner <= MAX_FIT_CLEARANCE_MM + 1e-9
+        return -tolerance_mm < outer - inner <= MAX_FIT_CLEARANCE_MM + tolerance_mm + 1e-9
 
     if male.kind is PartKind.PEG and female.kind is PartKind.HOLE:
         return male.shape in _PEG_SHAPES and male.shape == female.shape and clearance_ok(male.nominal_mm, female.nominal_mm)

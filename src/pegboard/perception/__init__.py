@@ -1,0 +1,5 @@
+"""Stage P: perception backends that turn a scene (and, for real backends, its rendering) into an Observation."""
+
+from pegboard.perception.standin import PROFILES, GroupNoise, NoisyTruthPerception
+
+__all__ = ["PROFILES", "GroupNoise", "NoisyTruthPerception"]
