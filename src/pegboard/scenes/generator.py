@@ -276,7 +276,7 @@ def _draw_pairs(rng: random.Random, spec: SceneSpec) -> tuple[list[PairType], li
         ptype = rng.choice([t for t in spec.pair_types if t is not PairType.GEAR_ON_GEAR])
         k = min(n, rng.choice((2, 3)))
         sizes = rng.sample(list(SizeClass), k)
-        others = [rng.choice(spec.pair_types) for _ in range(n - k)]
+        others = [rng.choice([t for t in spec.pair_types if t is not ptype]) for _ in range(n - k)]
         return [ptype] * k + others, sizes + [rng.choice(list(SizeClass)) for _ in others]
     if spec.mode is TaskMode.CATEGORY:
         ptype = rng.choice(spec.pair_types)

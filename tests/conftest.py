@@ -1,0 +1,36 @@
+"""Shared fixtures: the committed suites and a few small hand-picked scenes."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from pegboard.model import Scene, Suite
+from pegboard.scenes import load_suite
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+@pytest.fixture(scope="session")
+def bench100() -> Suite:
+    """The committed 100-scene benchmark."""
+    return load_suite("bench100")
+
+
+@pytest.fixture(scope="session")
+def train_suite() -> Suite:
+    """The committed training split (8 baseline + 45 variant single-pair scenes)."""
+    return load_suite("train")
+
+
+@pytest.fixture(scope="session")
+def s0_ref_scene() -> Scene:
+    """The canonical baseline scene S0_ref."""
+    return load_suite("s0_ref").scenes[0]
+
+
+@pytest.fixture(scope="session")
+def dependent_scene(bench100: Suite) -> Scene:
+    """The first dependent bench100 scene."""
+    return next(s for s in bench100.scenes if s.dependency.value == "dependent")
