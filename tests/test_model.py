@@ -34,8 +34,13 @@ def _samples(scene: Scene) -> list:
     ws = WorldState(
         pair_id=pair.id,
         pair_type=pair.type.value,
-        male=ComponentState(id=inst.id, category=inst.category.value, shape="circle", pose=inst.pose,
-                            states={g: inst.label(g) for g in inst.groups}),
+        male=ComponentState(
+            id=inst.id,
+            category=inst.category.value,
+            shape="circle",
+            pose=inst.pose,
+            states={g: inst.label(g) for g in inst.groups},
+        ),
         female=ComponentState(id=pair.female, category="hole", shape="circle", pose=Pose()),
         end_effector=EndEffector(),
         goal=f"insert {pair.male} into {pair.female}",

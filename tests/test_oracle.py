@@ -53,7 +53,7 @@ def test_dropping_or_reordering_a_required_step_is_caught(scene: Scene, data: st
     steps = [s.step for s in global_plan(scene).steps]
     # Every step of a minimal plan is required: dropping any one must break executability.
     i = data.draw(st.integers(min_value=0, max_value=len(steps) - 1))
-    dropped = steps[:i] + steps[i + 1:]
+    dropped = steps[:i] + steps[i + 1 :]
     assert not dry_run(scene, dropped).executable, f"dropping step {i} {steps[i].describe()} went unnoticed"
     # Moving a step before a step it depends on must be caught too.
     state = initial_state(scene)
@@ -61,7 +61,7 @@ def test_dropping_or_reordering_a_required_step_is_caught(scene: Scene, data: st
     needs_earlier = [k for k, s in enumerate(steps) if not ground(s, state, kinds).pre <= state]
     if needs_earlier:
         k = data.draw(st.sampled_from(needs_earlier))
-        moved = [steps[k]] + steps[:k] + steps[k + 1:]
+        moved = [steps[k]] + steps[:k] + steps[k + 1 :]
         report = dry_run(scene, moved)
         assert not report.executable and report.unmet[0].step_index == 0
 
@@ -133,8 +133,11 @@ def test_dependent_scenes_are_cheaper_globally_or_need_ordering(bench100: Suite)
 
 
 def test_local_plans_of_gear_chain_exclude_prerequisite_steps(bench100: Suite) -> None:
-    scene = next(s for s in bench100.scenes if any(p.type is PairType.GEAR_ON_GEAR and not s.part(p.female).mounted_on
-                                                    for p in s.goal_pairs))
+    scene = next(
+        s
+        for s in bench100.scenes
+        if any(p.type is PairType.GEAR_ON_GEAR and not s.part(p.female).mounted_on for p in s.goal_pairs)
+    )
     pair = next(p for p in scene.goal_pairs if p.type is PairType.GEAR_ON_GEAR and not scene.part(p.female).mounted_on)
     nodes = local_plan(scene, pair).nodes
     assert all(n.target != pair.female or n.action.value == "localize" for n in nodes)

@@ -16,7 +16,11 @@ def test_catalogue_clearances_are_half_a_millimetre() -> None:
         if entry.kind is PartKind.GEAR:
             shaft = CATALOGUE[f"shaft_{entry.size.value}"]
             assert abs(entry.nominal_mm - shaft.nominal_mm - CLEARANCE_MM) < 1e-9
-    assert {e.shape for e in CATALOGUE.values() if e.kind is PartKind.PEG} == {Shape.CIRCLE, Shape.HEXAGON, Shape.SQUARE}
+    assert {e.shape for e in CATALOGUE.values() if e.kind is PartKind.PEG} == {
+        Shape.CIRCLE,
+        Shape.HEXAGON,
+        Shape.SQUARE,
+    }
     assert sum(1 for e in CATALOGUE.values() if e.kind is PartKind.PEG) == 9
 
 
@@ -44,8 +48,15 @@ def test_bench100_split_and_counts(bench100: Suite) -> None:
     assert 480 <= stats["goal_pairs"] <= 540
     assert set(stats["pair_types"]) == {t.value for t in PairType}
     assert set(stats["task_modes"]) == {m.value for m in TaskMode}
-    for variant in (Variant.STACKING, Variant.MISALIGNED, Variant.GRIPPER_HOLDING, Variant.NONSTANDARD_POSE,
-                    Variant.CROSS_STACKING, Variant.GEAR_CHAIN, Variant.CROSS_HOLDING):
+    for variant in (
+        Variant.STACKING,
+        Variant.MISALIGNED,
+        Variant.GRIPPER_HOLDING,
+        Variant.NONSTANDARD_POSE,
+        Variant.CROSS_STACKING,
+        Variant.GEAR_CHAIN,
+        Variant.CROSS_HOLDING,
+    ):
         assert stats["variants"].get(variant.value, 0) > 0, variant
 
 
@@ -103,10 +114,13 @@ def test_category_tasks_select_every_pair_of_the_type(bench100: Suite) -> None:
 
 def test_parts_on_the_table_do_not_overlap(bench100: Suite) -> None:
     for scene in bench100.scenes:
-        standing = [p for p in scene.parts if p.kind is not PartKind.GRIPPER and not p.rests_on
-                    and not p.in_gripper and not p.mounted_on]
+        standing = [
+            p
+            for p in scene.parts
+            if p.kind is not PartKind.GRIPPER and not p.rests_on and not p.in_gripper and not p.mounted_on
+        ]
         for i, a in enumerate(standing):
-            for b in standing[i + 1:]:
+            for b in standing[i + 1 :]:
                 gap = ((a.pose.x_m - b.pose.x_m) ** 2 + (a.pose.y_m - b.pose.y_m) ** 2) ** 0.5
                 min_gap = (CATALOGUE[a.catalogue_id].footprint_mm + CATALOGUE[b.catalogue_id].footprint_mm) / 2000
                 assert gap >= min_gap, (scene.id, a.id, b.id)

@@ -37,8 +37,12 @@ def test_token_parse_round_trip() -> None:
 
 def test_baseline_plan_is_executable(s0_ref_scene: Scene) -> None:
     pair = s0_ref_scene.goal_pairs[0]
-    plan = _plan(("localize", pair.male), ("pick", pair.male), ("localize", pair.female),
-                 ("insert", pair.male, {"into": pair.female}))
+    plan = _plan(
+        ("localize", pair.male),
+        ("pick", pair.male),
+        ("localize", pair.female),
+        ("insert", pair.male, {"into": pair.female}),
+    )
     report = dry_run(s0_ref_scene, plan)
     assert report.executable, report
     assert report.step_count == 4 and report.unmet == []
@@ -89,8 +93,12 @@ def test_held_distractor_needs_release(train_suite: Suite) -> None:
     pair = scene.goal_pairs[0]
     held = scene.held_part
     assert held is not None and held != pair.male
-    tail = [("localize", pair.male), ("pick", pair.male), ("localize", pair.female),
-            ("insert", pair.male, {"into": pair.female})]
+    tail = [
+        ("localize", pair.male),
+        ("pick", pair.male),
+        ("localize", pair.female),
+        ("insert", pair.male, {"into": pair.female}),
+    ]
     assert "gripper_free" in dry_run(scene, _plan(*tail)).unmet[0].missing
     assert dry_run(scene, _plan(("release", held), *tail)).executable
 
@@ -130,8 +138,12 @@ def test_second_insert_into_occupied_hole_fails(s0_ref_scene: Scene) -> None:
 def test_gear_chain_requires_mounting_the_hub_first(bench100: Suite) -> None:
     scene = next(s for s in bench100.scenes if Variant.GEAR_CHAIN in s.variants and s.held_part is None)
     chain = next(p for p in scene.goal_pairs if p.type.value == "gear_on_gear" and not scene.part(p.female).mounted_on)
-    plan = _plan(("localize", chain.male), ("pick", chain.male), ("localize", chain.female),
-                 ("insert", chain.male, {"into": chain.female}))
+    plan = _plan(
+        ("localize", chain.male),
+        ("pick", chain.male),
+        ("localize", chain.female),
+        ("insert", chain.male, {"into": chain.female}),
+    )
     report = dry_run(scene, plan, goals=[chain])
     assert [u.missing for u in report.unmet] == [[f"fixed({chain.female})"]]
 
@@ -146,6 +158,7 @@ def test_goal_pairs_default_to_task(s0_ref_scene: Scene) -> None:
     report = dry_run(s0_ref_scene, [])
     assert [g.pair_id for g in report.goals] == s0_ref_scene.task.selected_pairs
     assert not report.executable
-    other = Pair(id="px", type=s0_ref_scene.pairs[0].type, male=s0_ref_scene.pairs[0].male,
-                 female=s0_ref_scene.pairs[0].female)
+    other = Pair(
+        id="px", type=s0_ref_scene.pairs[0].type, male=s0_ref_scene.pairs[0].male, female=s0_ref_scene.pairs[0].female
+    )
     assert dry_run(s0_ref_scene, [], goals=[other]).goals[0].pair_id == "px"

@@ -124,7 +124,9 @@ def _print_report(report: CheckReport) -> None:
 
 def _print_scene(scene: Scene) -> None:
     out.print(f"[bold]{scene.id}[/]  {scene.dependency.value}  variants: {', '.join(v.value for v in scene.variants)}")
-    out.print(f"task ({scene.task.mode.value}): [italic]{scene.task.instruction}[/] -> {', '.join(scene.task.selected_pairs)}")
+    out.print(
+        f"task ({scene.task.mode.value}): [italic]{scene.task.instruction}[/] -> {', '.join(scene.task.selected_pairs)}"
+    )
     parts = Table("part", "kind", "shape", "size", "mm", "x, y, z (m)", "yaw", "state", box=None)
     for p in scene.parts:
         state = []
@@ -135,13 +137,21 @@ def _print_scene(scene: Scene) -> None:
         if p.mounted_on:
             state.append(f"mounted on {p.mounted_on}")
         parts.add_row(
-            p.id, p.kind.value, p.shape.value, p.size.value, f"{p.nominal_mm:g}",
-            f"{p.pose.x_m:.3f}, {p.pose.y_m:.3f}, {p.pose.z_m:.3f}", f"{p.pose.yaw_deg:g}", "; ".join(state),
+            p.id,
+            p.kind.value,
+            p.shape.value,
+            p.size.value,
+            f"{p.nominal_mm:g}",
+            f"{p.pose.x_m:.3f}, {p.pose.y_m:.3f}, {p.pose.z_m:.3f}",
+            f"{p.pose.yaw_deg:g}",
+            "; ".join(state),
         )
     out.print(parts)
     pairs = Table("pair", "type", "male", "female", "goal", box=None)
     for pair in scene.pairs:
-        pairs.add_row(pair.id, pair.type.value, pair.male, pair.female, "yes" if pair.id in scene.task.selected_pairs else "")
+        pairs.add_row(
+            pair.id, pair.type.value, pair.male, pair.female, "yes" if pair.id in scene.task.selected_pairs else ""
+        )
     out.print(pairs)
 
 
@@ -168,7 +178,10 @@ def actions() -> None:
     for schema_ in ACTION_TABLE.values():
         roles = ", ".join(f"{r.name}:{r.source.value}{'' if r.required else '?'}" for r in schema_.roles)
         table.add_row(
-            schema_.name.value, roles, " ".join(map(str, schema_.pre)), " ".join(map(str, schema_.add)),
+            schema_.name.value,
+            roles,
+            " ".join(map(str, schema_.pre)),
+            " ".join(map(str, schema_.add)),
             " ".join(map(str, schema_.delete)),
         )
     out.print(table)
@@ -218,7 +231,10 @@ def scenes_list(suite: Annotated[str, typer.Argument(help=f"Suite: {', '.join(SU
     table = Table("scene", "dependency", "pairs", "task", "variants", box=None)
     for scene in s.scenes:
         table.add_row(
-            scene.id, scene.dependency.value, str(len(scene.goal_pairs)), scene.task.instruction,
+            scene.id,
+            scene.dependency.value,
+            str(len(scene.goal_pairs)),
+            scene.task.instruction,
             ", ".join(v.value for v in scene.variants),
         )
     out.print(table)
@@ -262,7 +278,9 @@ def scenes_stats(
 def scenes_generate(
     suite: Annotated[str, typer.Argument(help=f"Suite: {', '.join(SUITES)}.")],
     seed: Annotated[int | None, typer.Option(help="Seed (default: the suite's documented seed).")] = None,
-    output: Annotated[Path | None, typer.Option("--out", "-o", help="Where to write (default: the committed copy).")] = None,
+    output: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Where to write (default: the committed copy).")
+    ] = None,
 ) -> None:
     """Regenerate a suite from its seed and write it (default: over the committed copy)."""
     if suite not in SUITES:

@@ -72,7 +72,7 @@ def _check_dag(node_ids: list[str], edges: list[tuple[str, str]], where: str) ->
                 stack.append((node, idx + 1))
                 nxt = succ[node][idx]
                 if colour[nxt] == 1:
-                    cycle = path[path.index(nxt):] + [nxt]
+                    cycle = path[path.index(nxt) :] + [nxt]
                     raise ValueError(f"{where}.edges: cycle {' -> '.join(cycle)}")
                 if colour[nxt] == 0:
                     stack.append((nxt, 0))

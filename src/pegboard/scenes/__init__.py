@@ -5,6 +5,17 @@ from pegboard.scenes.generator import GenerationError, SceneSpec, generate_scene
 from pegboard.scenes.suites import SUITES, generate_suite, load_suite, s0_ref, suite_json, suite_path, suite_stats
 
 __all__ = [
-    "CATALOGUE", "CLEARANCE_MM", "SUITES", "CatalogueEntry", "GenerationError", "SceneSpec", "generate_scene",
-    "generate_suite", "load_suite", "s0_ref", "suite_json", "suite_path", "suite_stats",
+    "CATALOGUE",
+    "CLEARANCE_MM",
+    "SUITES",
+    "CatalogueEntry",
+    "GenerationError",
+    "SceneSpec",
+    "generate_scene",
+    "generate_suite",
+    "load_suite",
+    "s0_ref",
+    "suite_json",
+    "suite_path",
+    "suite_stats",
 ]

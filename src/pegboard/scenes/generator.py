@@ -87,8 +87,9 @@ class _Builder:
                 return round(x, 4), round(y, 4)
         raise GenerationError(f"{self.scene_id}: no free spot for a {footprint_mm} mm part")
 
-    def add(self, cat: CatalogueEntry, prefix: str, *, yaw: float = 0.0, **fields: object) -> Part:
-        pose = fields.pop("pose", None)
+    def add(
+        self, cat: CatalogueEntry, prefix: str, *, yaw: float = 0.0, pose: Pose | None = None, mounted_on: str | None = None
+    ) -> Part:
         if pose is None:
             x, y = self.place(cat.footprint_mm)
             pose = Pose(x_m=x, y_m=y, z_m=0.0, yaw_deg=round(yaw, 1))
@@ -101,7 +102,7 @@ class _Builder:
             nominal_mm=cat.nominal_mm,
             stub_mm=cat.stub_mm,
             pose=pose,
-            **fields,  # type: ignore[arg-type]
+            mounted_on=mounted_on,
         )
         self.parts.append(part)
         return part
@@ -143,7 +144,9 @@ def _add_pair(b: _Builder, ptype: PairType, size: SizeClass, *, nonstandard: boo
         hub_pose = shaft.pose.model_copy(update={"z_m": SHAFT_COLLAR_MM / 1000.0})
         female = b.add(CATALOGUE[f"gear_hub_{hub_size.value}"], "gear", pose=hub_pose, mounted_on=shaft.id)
         male_size = HUB_STUB_SIZE[hub_size]
-        male = b.add(CATALOGUE[f"gear_spur_{male_size.value}"], "gear", yaw=_rand_yaw(rng, Shape.SPUR_GEAR, nonstandard))
+        male = b.add(
+            CATALOGUE[f"gear_spur_{male_size.value}"], "gear", yaw=_rand_yaw(rng, Shape.SPUR_GEAR, nonstandard)
+        )
     pair = Pair(id=f"p{len(b.pairs) + 1}", type=ptype, male=male.id, female=female.id)
     b.pairs.append(pair)
     return pair
@@ -273,13 +276,13 @@ def _draw_pairs(rng: random.Random, spec: SceneSpec) -> tuple[list[PairType], li
     n = spec.n_pairs
     if spec.mode is TaskMode.ATTRIBUTE:
         # Two or three pairs of one type in distinct sizes, so "smallest"/"largest" picks exactly one.
-        ptype = rng.choice([t for t in spec.pair_types if t is not PairType.GEAR_ON_GEAR])
+        ptype: PairType = rng.choice([t for t in spec.pair_types if t is not PairType.GEAR_ON_GEAR])
         k = min(n, rng.choice((2, 3)))
         sizes = rng.sample(list(SizeClass), k)
         others = [rng.choice([t for t in spec.pair_types if t is not ptype]) for _ in range(n - k)]
         return [ptype] * k + others, sizes + [rng.choice(list(SizeClass)) for _ in others]
     if spec.mode is TaskMode.CATEGORY:
-        ptype = rng.choice(spec.pair_types)
+        ptype = rng.choice(list(spec.pair_types))
         k = max(1, n - rng.choice((1, 2)))
         others = [rng.choice([t for t in spec.pair_types if t is not ptype] or [ptype]) for _ in range(n - k)]
         types = [ptype] * k + others
@@ -290,7 +293,9 @@ def _draw_pairs(rng: random.Random, spec: SceneSpec) -> tuple[list[PairType], li
 
 def _task(rng: random.Random, spec: SceneSpec, pairs: list[Pair], parts: list[Part]) -> Task:
     if spec.mode is TaskMode.MACRO:
-        return Task(instruction=rng.choice(MACRO_INSTRUCTIONS), mode=TaskMode.MACRO, selected_pairs=[p.id for p in pairs])
+        return Task(
+            instruction=rng.choice(MACRO_INSTRUCTIONS), mode=TaskMode.MACRO, selected_pairs=[p.id for p in pairs]
+        )
     first = pairs[0].type
     same = [p for p in pairs if p.type is first]
     if spec.mode is TaskMode.CATEGORY:
@@ -322,7 +327,10 @@ def _add_dependencies(b: _Builder) -> None:
 def _apply_dependency(b: _Builder, kind: Variant) -> bool:
     rng = b.rng
     free_males = [
-        p for p in b.pairs if b.get(p.male).rests_on is None and not b.get(p.male).in_gripper
+        p
+        for p in b.pairs
+        if b.get(p.male).rests_on is None
+        and not b.get(p.male).in_gripper
         and not any(x.rests_on == p.male for x in b.parts)
     ]
     if kind is Variant.CROSS_STACKING:
@@ -338,7 +346,11 @@ def _apply_dependency(b: _Builder, kind: Variant) -> bool:
                 and not b.get(pid).in_gripper
                 and b.get(pid).rests_on is None
                 and not any(x.rests_on == pid for x in b.parts)
-                and not (upper.kind is PartKind.GEAR and b.get(pid).kind is PartKind.GEAR and b.get(pid).shape is Shape.HUB_GEAR)
+                and not (
+                    upper.kind is PartKind.GEAR
+                    and b.get(pid).kind is PartKind.GEAR
+                    and b.get(pid).shape is Shape.HUB_GEAR
+                )
             ]
             if lowers:
                 _rest_on(b, upper, rng.choice(lowers))

@@ -38,12 +38,17 @@ def _bench100(seed: int) -> list[Scene]:
     modes = [TaskMode.MACRO] * 55 + [TaskMode.CATEGORY] * 14 + [TaskMode.ATTRIBUTE] * 8
     rng.shuffle(modes)
     for i, mode in enumerate(modes):
-        n = {TaskMode.MACRO: rng.choice((4, 5, 6, 6, 7)), TaskMode.CATEGORY: rng.choice((5, 6, 7)),
-             TaskMode.ATTRIBUTE: rng.choice((3, 4))}[mode]
+        n = {
+            TaskMode.MACRO: rng.choice((4, 5, 6, 6, 7)),
+            TaskMode.CATEGORY: rng.choice((5, 6, 7)),
+            TaskMode.ATTRIBUTE: rng.choice((3, 4)),
+        }[mode]
         specs.append(SceneSpec(scene_id=f"b100_i{i + 1:02d}", n_pairs=n, mode=mode))
     for i in range(23):
         specs.append(
-            SceneSpec(scene_id=f"b100_d{i + 1:02d}", n_pairs=rng.choice((3, 4, 5, 5, 6)), dependency=Dependency.DEPENDENT)
+            SceneSpec(
+                scene_id=f"b100_d{i + 1:02d}", n_pairs=rng.choice((3, 4, 5, 5, 6)), dependency=Dependency.DEPENDENT
+            )
         )
     return [generate_scene(spec, seed * 1000 + k) for k, spec in enumerate(specs)]
 
@@ -53,8 +58,12 @@ def _train(seed: int) -> list[Scene]:
     rng = random.Random(seed)
     scenes: list[Scene] = []
     for i in range(8):
-        spec = SceneSpec(scene_id=f"train_base{i + 1:02d}", n_pairs=1, forced_variant=Variant.BASELINE,
-                         pair_types=(PairType.CIRCLE_PEG_IN_HOLE,))
+        spec = SceneSpec(
+            scene_id=f"train_base{i + 1:02d}",
+            n_pairs=1,
+            forced_variant=Variant.BASELINE,
+            pair_types=(PairType.CIRCLE_PEG_IN_HOLE,),
+        )
         scenes.append(generate_scene(spec, seed * 1000 + i))
     variants = [Variant.NONSTANDARD_POSE, Variant.GRIPPER_HOLDING, Variant.STACKING, Variant.MISALIGNED]
     for i in range(45):
@@ -64,8 +73,12 @@ def _train(seed: int) -> list[Scene]:
             if variant is Variant.MISALIGNED
             else tuple(PairType)
         )
-        spec = SceneSpec(scene_id=f"train_var{i + 1:02d}", n_pairs=1, forced_variant=variant,
-                         pair_types=tuple(rng.sample(types, len(types))))
+        spec = SceneSpec(
+            scene_id=f"train_var{i + 1:02d}",
+            n_pairs=1,
+            forced_variant=variant,
+            pair_types=tuple(rng.sample(types, len(types))),
+        )
         scenes.append(generate_scene(spec, seed * 1000 + 100 + i))
     return scenes
 

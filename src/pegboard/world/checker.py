@@ -27,9 +27,7 @@ class StepOutcome:
     state_after: State
 
 
-def simulate(
-    steps: Sequence[PlanStep], state: State, kinds: dict[str, PartKind]
-) -> list[StepOutcome]:
+def simulate(steps: Sequence[PlanStep], state: State, kinds: dict[str, PartKind]) -> list[StepOutcome]:
     """Apply ``steps`` in order from ``state``; one outcome per step (the stage-D dry-run layer uses this)."""
     outcomes: list[StepOutcome] = []
     for index, step in enumerate(steps):
@@ -95,12 +93,11 @@ def unknown_references(scene: Scene, steps: Sequence[PlanStep]) -> list[str]:
     problems: list[str] = []
     for step in steps:
         schema = ACTION_TABLE[step.action]
-        refs = [("target", step.target)]
-        refs += [
-            (f"params.{r.param}", step.params[r.param])
-            for r in schema.roles
-            if r.source is RoleSource.PARAM and r.param in step.params and isinstance(step.params[r.param], str)
-        ]
+        refs: list[tuple[str, str]] = [("target", step.target)]
+        for role in schema.roles:
+            value = step.params.get(role.param or "") if role.source is RoleSource.PARAM else None
+            if isinstance(value, str):
+                refs.append((f"params.{role.param}", value))
         for field, ref in refs:
             if ref not in known:
                 problems.append(f"step {step.id}: {field} names unknown part {ref!r}")

@@ -41,7 +41,11 @@ def fits(male: Part, female: Part, *, tolerance_mm: float = 0.0) -> bool:
         return -tolerance_mm < outer - inner <= MAX_FIT_CLEARANCE_MM + tolerance_mm + 1e-9
 
     if male.kind is PartKind.PEG and female.kind is PartKind.HOLE:
-        return male.shape in _PEG_SHAPES and male.shape == female.shape and clearance_ok(male.nominal_mm, female.nominal_mm)
+        return (
+            male.shape in _PEG_SHAPES
+            and male.shape == female.shape
+            and clearance_ok(male.nominal_mm, female.nominal_mm)
+        )
     if male.kind is PartKind.GEAR and female.kind is PartKind.SHAFT:
         return clearance_ok(female.nominal_mm, male.nominal_mm)
     if male.kind is PartKind.GEAR and female.kind is PartKind.GEAR and female.stub_mm is not None:

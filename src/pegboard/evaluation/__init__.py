@@ -1,0 +1,1 @@
+"""Evaluation: the stage cache (cache-replay protocol), the pipeline runner, metrics and reports."""

@@ -1,0 +1,94 @@
+"""Stage cache for the paper's cache-replay protocol (section VI-B).
+
+Every stage output is stored under a key that hashes the stage name, the stage's configuration and its inputs,
+together with the artifact schema version. Replaying an ablation swaps one stage's configuration: its key
+changes and it recomputes, while every other stage finds its cached output and replays it byte for byte.
+
+Entries are written atomically (temp file + rename), so an interrupted run never leaves a corrupt entry; an
+entry that fails to parse is reported and treated as a miss, never silently trusted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ValidationError
+
+from pegboard.io import atomic_write_text
+from pegboard.model import SCHEMA_VERSION
+
+log = logging.getLogger(__name__)
+
+M = TypeVar("M", bound=BaseModel)
+
+CacheInput = BaseModel | str | int | float | bool | None | Sequence[Any] | Mapping[str, Any]
+
+
+def _canonical(value: CacheInput) -> Any:
+    if isinstance(value, BaseModel):
+        return json.loads(value.model_dump_json())
+    if isinstance(value, Mapping):
+        return {str(k): _canonical(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(value, list | tuple):
+        return [_canonical(v) for v in value]
+    return value
+
+
+def cache_key(stage: str, config: Mapping[str, Any], inputs: Sequence[CacheInput]) -> str:
+    """Hex SHA-256 over (schema version, stage, canonical config, canonical inputs)."""
+    payload = {
+        "schema_version": SCHEMA_VERSION,
+        "stage": stage,
+        "config": _canonical(config),
+        "inputs": [_canonical(i) for i in inputs],
+    }
+    blob = json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+class StageCache:
+    """A directory of cached stage artifacts: ``ROOT/STAGE/KEY.json``."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+
+    def path(self, stage: str, key: str) -> Path:
+        """Where the entry for (stage, key) lives."""
+        return self.root / stage / f"{key}.json"
+
+    def get(self, stage: str, key: str, model: type[M]) -> M | None:
+        """The cached artifact, or None on a miss (absent, unreadable or schema-incompatible entry)."""
+        path = self.path(stage, key)
+        if not path.exists():
+            return None
+        try:
+            entry = json.loads(path.read_text(encoding="utf-8"))
+            if entry.get("schema_version") != SCHEMA_VERSION or entry.get("stage") != stage:
+                log.warning("cache entry %s is for another schema/stage; recomputing", path)
+                return None
+            return model.model_validate(entry["artifact"])
+        except (OSError, json.JSONDecodeError, KeyError, ValidationError) as err:
+            log.warning("cache entry %s is unreadable (%s); recomputing", path, err)
+            return None
+
+    def put(self, stage: str, key: str, artifact: BaseModel) -> Path:
+        """Store an artifact atomically; returns its path."""
+        path = self.path(stage, key)
+        entry = {
+            "schema_version": SCHEMA_VERSION,
+            "stage": stage,
+            "key": key,
+            "artifact": json.loads(artifact.model_dump_json()),
+        }
+        atomic_write_text(path, json.dumps(entry, separators=(",", ":")) + "\n")
+        return path
+
+    def entries(self, stage: str) -> list[Path]:
+        """All entry files of a stage, sorted."""
+        directory = self.root / stage
+        return sorted(directory.glob("*.json")) if directory.exists() else []
