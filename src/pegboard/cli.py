@@ -75,7 +75,7 @@ def _load_plan(path: Path, scene: Scene) -> tuple[list[PlanStep], list[str | Non
         steps, gids = [s.step for s in plan.steps], [s.gid for s in plan.steps]
     elif isinstance(raw, dict) and "nodes" in raw:
         local = load_model(path, LocalPlan)
-        order = _topological(local)
+        order = local.topological_order()
         steps, gids = order, [f"{local.pair_id}::{s.id}" for s in order]
     else:
         try:
@@ -87,26 +87,6 @@ def _load_plan(path: Path, scene: Scene) -> tuple[list[PlanStep], list[str | Non
     if problems:
         raise InputError(f"{path}: {problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
     return steps, gids
-
-
-def _topological(plan: LocalPlan) -> list[PlanStep]:
-    """Nodes of a (validated, acyclic) local plan in a topological order that keeps node order on ties."""
-    edges = plan.chain_edges()
-    indeg = {n.id: 0 for n in plan.nodes}
-    for _, dst in edges:
-        indeg[dst] += 1
-    by_id = {n.id: n for n in plan.nodes}
-    ready = [n.id for n in plan.nodes if indeg[n.id] == 0]
-    order: list[PlanStep] = []
-    while ready:
-        nid = ready.pop(0)
-        order.append(by_id[nid])
-        for src, dst in edges:
-            if src == nid:
-                indeg[dst] -= 1
-                if indeg[dst] == 0:
-                    ready.append(dst)
-    return order
 
 
 def _print_report(report: CheckReport) -> None:

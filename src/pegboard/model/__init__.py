@@ -28,6 +28,7 @@ from pegboard.model.plan import (
     GlobalStep,
     GoalStatus,
     LocalPlan,
+    LocalPlanSet,
     PlanSource,
     PlanStep,
     UnmetPrecondition,
@@ -55,6 +56,7 @@ ARTIFACTS: dict[str, type[BaseModel]] = {
     "observation": Observation,
     "world-state": WorldState,
     "local-plan": LocalPlan,
+    "local-plan-set": LocalPlanSet,
     "global-plan": GlobalPlan,
     "check-report": CheckReport,
 }
@@ -79,6 +81,7 @@ __all__ = [
     "GoalStatus",
     "Instance",
     "LocalPlan",
+    "LocalPlanSet",
     "Observation",
     "Pair",
     "PairType",

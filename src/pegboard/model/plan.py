@@ -123,6 +123,36 @@ class LocalPlan(Artifact):
             return list(self.edges)
         return [(a.id, b.id) for a, b in zip(self.nodes, self.nodes[1:], strict=False)]
 
+    def topological_order(self) -> list[PlanStep]:
+        """Nodes in a topological order of :meth:`chain_edges`, keeping node order among ready nodes."""
+        edges = self.chain_edges()
+        indeg = {n.id: 0 for n in self.nodes}
+        succ: dict[str, list[str]] = {n.id: [] for n in self.nodes}
+        for src, dst in edges:
+            indeg[dst] += 1
+            succ[src].append(dst)
+        by_id = {n.id: n for n in self.nodes}
+        position = {n.id: i for i, n in enumerate(self.nodes)}
+        ready = sorted((nid for nid, d in indeg.items() if d == 0), key=position.__getitem__)
+        order: list[PlanStep] = []
+        while ready:
+            nid = ready.pop(0)
+            order.append(by_id[nid])
+            for dst in succ[nid]:
+                indeg[dst] -= 1
+                if indeg[dst] == 0:
+                    ready.append(dst)
+                    ready.sort(key=position.__getitem__)
+        return order
+
+
+class LocalPlanSet(Artifact):
+    """All local plans of one scene: the output of stage D, or of stage S after augmentation."""
+
+    scene_id: str
+    stage: str = Field(description="Which stage wrote this set (e.g. 'D', 'S').")
+    plans: list[LocalPlan]
+
 
 class GlobalStep(StrictModel):
     """One step of the global sequence sigma_t, with its global id ``pair::node``."""

@@ -1,0 +1,146 @@
+"""The paper's planning metrics (Tables II and III), computed against the true scene and the oracle.
+
+Table II (per scene): global success = the GlobalPlan dry-runs executable on the true scene; unmet = number of
+unmet precondition tokens in that dry run; out steps = plan length.
+
+Table III (per pair):
+- *succeeded*: the pair's final local plan achieves its goal in a dry run on the true scene (goal pairs it
+  structurally depends on assembled first, as for the oracle's local plans);
+- *first-try success*: its first LLM attempt was accepted by the sanity check;
+- *recovery*: among pairs whose first attempt failed, the share that still ended with an accepted attempt
+  (not the deterministic fallback);
+- *extra attempts*: attempts beyond the first;
+- *optimal prune*: the final local plan holds exactly the oracle's minimal local plan's steps (as a multiset
+  of ``action(target, roles)``); *over-pruned* steps are oracle steps it lacks, *under-pruned* steps are steps
+  it has beyond the oracle's.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+from pegboard.model import CheckReport, Dependency, GlobalPlan, LocalPlan, PlanSource, PlanStep, Scene
+from pegboard.world import ground, initial_state, local_plan, part_kinds, search, simulate
+from pegboard.world.oracle import prerequisite_pairs
+from pegboard.world.state import goal_token
+
+
+def _signature(step: PlanStep) -> str:
+    return step.describe()
+
+
+@dataclass(frozen=True)
+class PairMetrics:
+    """Table III quantities of one pair."""
+
+    scene_id: str
+    pair_id: str
+    succeeded: bool
+    attempts: int
+    first_try: bool
+    recovered: bool | None
+    """None when the first try succeeded (nothing to recover from)."""
+    optimal: bool
+    over_pruned: int
+    under_pruned: int
+
+
+@dataclass(frozen=True)
+class SceneMetrics:
+    """Table II quantities of one scene."""
+
+    scene_id: str
+    dependency: str
+    success: bool
+    unmet: int
+    out_steps: int
+
+
+def pair_metrics(scene: Scene, plan: LocalPlan) -> PairMetrics:
+    """Table III quantities of one pair's final (augmented) local plan."""
+    pair = scene.pair(plan.pair_id)
+    kinds = part_kinds(scene)
+    start = initial_state(scene)
+    prereqs = prerequisite_pairs(scene, pair)
+    if prereqs:
+        for step in search(scene, prereqs):
+            start = ground(step, start, kinds).apply(start)
+    order = plan.topological_order()
+    outcomes = simulate(order, start, kinds)
+    final = outcomes[-1].state_after if outcomes else start
+    succeeded = all(not o.missing and o.error is None for o in outcomes) and goal_token(pair) in final
+    attempts = len(plan.attempts)
+    first_try = bool(plan.attempts) and plan.attempts[0].accepted
+    recovered: bool | None = None
+    if plan.attempts and not first_try:
+        recovered = plan.source is PlanSource.LLM and any(a.accepted for a in plan.attempts)
+    oracle = Counter(_signature(s) for s in local_plan(scene, pair).nodes)
+    ours = Counter(_signature(s) for s in plan.nodes)
+    over = sum((oracle - ours).values())
+    under = sum((ours - oracle).values())
+    return PairMetrics(
+        scene_id=scene.id,
+        pair_id=pair.id,
+        succeeded=succeeded,
+        attempts=attempts,
+        first_try=first_try,
+        recovered=recovered,
+        optimal=over == 0 and under == 0,
+        over_pruned=over,
+        under_pruned=under,
+    )
+
+
+def scene_metrics(scene: Scene, plan: GlobalPlan, report: CheckReport) -> SceneMetrics:
+    """Table II quantities of one scene's global plan and its dry-run report."""
+    return SceneMetrics(
+        scene_id=scene.id,
+        dependency=scene.dependency.value,
+        success=report.executable,
+        unmet=report.unmet_count + len(report.errors),
+        out_steps=len(plan.steps),
+    )
+
+
+def _pct(values: Sequence[bool]) -> float:
+    return round(100.0 * sum(values) / len(values), 2) if values else float("nan")
+
+
+def _mean(values: Sequence[float]) -> float:
+    return round(sum(values) / len(values), 2) if values else float("nan")
+
+
+def table2(scenes: Sequence[SceneMetrics]) -> dict[str, float]:
+    """The Table II row: success % (global, independent, dependent), avg unmet, avg out steps."""
+    indep = [s.success for s in scenes if s.dependency == Dependency.INDEPENDENT.value]
+    dep = [s.success for s in scenes if s.dependency == Dependency.DEPENDENT.value]
+    return {
+        "success_rate_global": _pct([s.success for s in scenes]),
+        "avg_unmet": _mean([s.unmet for s in scenes]),
+        "avg_out_steps": _mean([s.out_steps for s in scenes]),
+        "success_rate_independent": _pct(indep),
+        "success_rate_dependent": _pct(dep),
+        "scenes": len(scenes),
+    }
+
+
+def table3(pairs: Sequence[PairMetrics]) -> dict[str, float | str]:
+    """The Table III row: pairs succeeded, first-try %, recovery %, extra attempts, optimal prune %, over/under."""
+    with_attempts = [p for p in pairs if p.attempts]
+    needing_recovery = [p for p in with_attempts if p.recovered is not None]
+    return {
+        "pairs_succeeded": f"{sum(p.succeeded for p in pairs)}/{len(pairs)}",
+        "first_try_success_rate": _pct([p.first_try for p in with_attempts]),
+        "recovery_rate": _pct([bool(p.recovered) for p in needing_recovery]),
+        "avg_extra_attempts": _mean([p.attempts - 1 for p in with_attempts]),
+        "optimal_prune_rate": _pct([p.optimal for p in pairs]),
+        "avg_over_pruned_steps": _mean([p.over_pruned for p in pairs]),
+        "avg_under_pruned_steps": _mean([p.under_pruned for p in pairs]),
+    }
+
+
+def as_rows(items: Sequence[PairMetrics] | Sequence[SceneMetrics]) -> list[dict[str, object]]:
+    """Plain dicts for JSON reports."""
+    return [asdict(i) for i in items]
