@@ -1,0 +1,112 @@
+"""The pipeline runner: caching per stage, replay, ablation recomputes only downstream, resume after Ctrl-C."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from pegboard.evaluation.cache import StageCache
+from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, StageChoice, StageRegistry
+from pegboard.model import GlobalPlan, GlobalStep, LocalPlanSet, Observation, Scene
+from pegboard.perception import NoisyTruthPerception
+from pegboard.world import local_plan
+
+
+class FakeStages:
+    """Test doubles: perception is the real stand-in; D replays oracle local plans of a known scene; S is the
+    identity; T concatenates in pair order. Counts calls so tests can see what was recomputed."""
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        self.calls: dict[str, int] = {"P": 0, "D": 0, "S": 0, "T": 0}
+        self.interrupt_s = False
+
+    def p(self, scene: Scene, **options: Any) -> Observation:
+        self.calls["P"] += 1
+        return NoisyTruthPerception(**options).observe(scene)
+
+    def d(self, observation: Observation, instruction: str, **_: Any) -> LocalPlanSet:
+        self.calls["D"] += 1
+        plans = [local_plan(self.scene, p) for p in self.scene.goal_pairs]
+        return LocalPlanSet(scene_id=observation.scene_id, stage="D", plans=plans)
+
+    def s(self, plans: LocalPlanSet, observation: Observation, **_: Any) -> LocalPlanSet:
+        self.calls["S"] += 1
+        if self.interrupt_s:
+            raise KeyboardInterrupt
+        return plans.model_copy(update={"stage": "S"})
+
+    def t(self, plans: LocalPlanSet, observation: Observation, *, fail: bool = False, **_: Any) -> GlobalPlan:
+        self.calls["T"] += 1
+        if fail:
+            raise PipelineError("cycle p1::v1 -> p1::v2 -> p1::v1")
+        steps = [
+            GlobalStep(gid=f"{lp.pair_id}::{n.id}", pair_id=lp.pair_id, step=n) for lp in plans.plans for n in lp.nodes
+        ]
+        return GlobalPlan(scene_id=observation.scene_id, planner="fake-concat", steps=steps)
+
+
+def _pipeline(fakes: FakeStages, cache_dir: Path, **topo_options: Any) -> Pipeline:
+    registry = StageRegistry()
+    for stage, fn in (("P", fakes.p), ("D", fakes.d), ("S", fakes.s), ("T", fakes.t)):
+        registry.register(stage, "fake", fn)
+    config = PipelineConfig(
+        perception=StageChoice("fake", {"profile": "finetuned", "seed": 0}),
+        decompose=StageChoice("fake"),
+        augment=StageChoice("fake"),
+        topo=StageChoice("fake", topo_options),
+    )
+    return Pipeline(config, registry, StageCache(cache_dir))
+
+
+def test_second_run_replays_every_stage(tmp_path: Path, s0_ref_scene: Scene) -> None:
+    fakes = FakeStages(s0_ref_scene)
+    first = _pipeline(fakes, tmp_path).run(s0_ref_scene, run_dir=tmp_path / "run")
+    assert first.report is not None and first.report.executable
+    assert not any(first.replayed.values())
+    second = _pipeline(fakes, tmp_path).run(s0_ref_scene)
+    assert all(second.replayed.values())
+    assert second.global_plan == first.global_plan
+    assert fakes.calls == {"P": 1, "D": 1, "S": 1, "T": 1}
+    assert {p.name for p in (tmp_path / "run").iterdir()} == {
+        "observation.json",
+        "local_plans.json",
+        "augmented.json",
+        "global_plan.json",
+        "check.json",
+    }
+
+
+def test_ablating_one_stage_recomputes_only_that_stage(tmp_path: Path, s0_ref_scene: Scene) -> None:
+    fakes = FakeStages(s0_ref_scene)
+    _pipeline(fakes, tmp_path).run(s0_ref_scene)
+    result = _pipeline(fakes, tmp_path, variant="w.o. prune").run(s0_ref_scene)
+    assert result.replayed == {"P": True, "D": True, "S": True, "T": False}
+    assert fakes.calls["T"] == 2 and fakes.calls["D"] == 1
+
+
+def test_interrupted_run_resumes_from_finished_stages(tmp_path: Path, s0_ref_scene: Scene) -> None:
+    fakes = FakeStages(s0_ref_scene)
+    fakes.interrupt_s = True
+    with pytest.raises(KeyboardInterrupt):
+        _pipeline(fakes, tmp_path).run(s0_ref_scene)
+    fakes.interrupt_s = False
+    result = _pipeline(fakes, tmp_path).run(s0_ref_scene)
+    assert result.replayed["P"] and result.replayed["D"] and not result.replayed["S"]
+    assert fakes.calls["D"] == 1
+
+
+def test_topo_failure_is_recorded_not_raised(tmp_path: Path, s0_ref_scene: Scene) -> None:
+    fakes = FakeStages(s0_ref_scene)
+    result = _pipeline(fakes, tmp_path, fail=True).run(s0_ref_scene)
+    assert result.global_plan is None and result.error is not None and "cycle" in result.error
+
+
+def test_unknown_backend_names_the_known_ones(tmp_path: Path) -> None:
+    registry = StageRegistry()
+    registry.register("T", "topo", "pegboard.world:global_plan")
+    with pytest.raises(PipelineError, match="known: topo"):
+        registry.resolve("T", "nope")
+    assert registry.resolve("T", "topo").__name__ == "global_plan"
