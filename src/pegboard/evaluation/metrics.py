@@ -21,7 +21,7 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
-from pegboard.model import CheckReport, Dependency, GlobalPlan, LocalPlan, PlanSource, PlanStep, Scene
+from pegboard.model import CheckReport, Dependency, GlobalPlan, LocalPlan, Pair, PlanSource, PlanStep, Scene
 from pegboard.world import ground, initial_state, local_plan, part_kinds, search, simulate
 from pegboard.world.oracle import prerequisite_pairs
 from pegboard.world.state import goal_token
@@ -58,9 +58,22 @@ class SceneMetrics:
     out_steps: int
 
 
+def scene_pair_of(scene: Scene, plan: LocalPlan) -> Pair | None:
+    """The scene pair a local plan is for: by (male, female) when the plan names them, else by pair id."""
+    if plan.male is not None and plan.female is not None:
+        return next((p for p in scene.pairs if (p.male, p.female) == (plan.male, plan.female)), None)
+    return next((p for p in scene.pairs if p.id == plan.pair_id), None)
+
+
 def pair_metrics(scene: Scene, plan: LocalPlan) -> PairMetrics:
-    """Table III quantities of one pair's final (augmented) local plan."""
-    pair = scene.pair(plan.pair_id)
+    """Table III quantities of one pair's final (augmented) local plan.
+
+    Raises ``KeyError`` when the plan is for a pair the scene does not have (a pair-selection error; count
+    those with :func:`selection_metrics`).
+    """
+    pair = scene_pair_of(scene, plan)
+    if pair is None:
+        raise KeyError(f"scene {scene.id} has no pair {plan.pair_id} ({plan.male} -> {plan.female})")
     kinds = part_kinds(scene)
     start = initial_state(scene)
     prereqs = prerequisite_pairs(scene, pair)
@@ -90,6 +103,30 @@ def pair_metrics(scene: Scene, plan: LocalPlan) -> PairMetrics:
         optimal=over == 0 and under == 0,
         over_pruned=over,
         under_pruned=under,
+    )
+
+
+@dataclass(frozen=True)
+class SelectionMetrics:
+    """Pair selection of one scene against the task's ground truth."""
+
+    scene_id: str
+    selected: int
+    correct: int
+    missed: int
+    spurious: int
+
+
+def selection_metrics(scene: Scene, plans: Sequence[LocalPlan]) -> SelectionMetrics:
+    """How the planner's selected pairs (by male/female) compare with the task's selected pairs."""
+    truth = {(p.male, p.female) for p in scene.goal_pairs}
+    chosen = {(lp.male, lp.female) for lp in plans if lp.male is not None and lp.female is not None}
+    return SelectionMetrics(
+        scene_id=scene.id,
+        selected=len(plans),
+        correct=len(truth & chosen),
+        missed=len(truth - chosen),
+        spurious=len(chosen - truth),
     )
 
 

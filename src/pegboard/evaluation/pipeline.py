@@ -96,7 +96,8 @@ class StageRegistry:
         if callable(target):
             return target
         module_name, _, attr = target.partition(":")
-        return getattr(importlib.import_module(module_name), attr)  # type: ignore[no-any-return]
+        resolved: Callable[..., Any] = getattr(importlib.import_module(module_name), attr)
+        return resolved
 
     def names(self, stage: str) -> list[str]:
         """Registered backend names of a stage."""

@@ -106,6 +106,8 @@ class LocalPlan(Artifact):
     """A local task DAG pi_j = (V_j, E_j) for one pair. Empty ``edges`` means the implicit chain order."""
 
     pair_id: str
+    male: str | None = Field(default=None, description="The pair's male part id (planners name pairs freely).")
+    female: str | None = Field(default=None, description="The pair's female part id.")
     nodes: list[PlanStep]
     edges: list[tuple[str, str]] = Field(default_factory=list)
     source: PlanSource = PlanSource.ORACLE

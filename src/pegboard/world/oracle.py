@@ -259,7 +259,7 @@ def local_plan(scene: Scene, pair: Pair) -> LocalPlan:
         for step in search(scene, prereqs):
             start = ground(step, start, kinds).apply(start)
     steps = search(scene, [pair], start=start)
-    return LocalPlan(pair_id=pair.id, nodes=steps, source=PlanSource.ORACLE)
+    return LocalPlan(pair_id=pair.id, male=pair.male, female=pair.female, nodes=steps, source=PlanSource.ORACLE)
 
 
 def _touches(step: PlanStep, pair: Pair) -> bool:
