@@ -133,3 +133,14 @@ def test_load_suite_names_unknown_suite() -> None:
         assert "nope" in str(e)
     else:
         raise AssertionError("expected KeyError")
+
+
+def test_trials60_mirrors_the_real_robot_protocol() -> None:
+    suite = load_suite("trials60")
+    stats = suite_stats(suite)
+    assert (stats["scenes"], stats["independent"], stats["dependent"]) == (60, 30, 30)
+    for tag in ("i", "d"):
+        for subgroup in ("llm", "supp", "mixed"):
+            assert sum(s.id.startswith(f"trial_{tag}_{subgroup}") for s in suite.scenes) == 10
+    llm = [s for s in suite.scenes if s.id.startswith("trial_i_llm")]
+    assert all(not any(p.rests_on for p in s.parts) and s.held_part is None for s in llm)

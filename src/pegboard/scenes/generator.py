@@ -208,6 +208,8 @@ class SceneSpec:
     pair_types: tuple[PairType, ...] = ALL_PAIR_TYPES
     forced_variant: Variant | None = None
     """Single-pair training scenes: force exactly this variant (BASELINE forces none)."""
+    pair_variants: tuple[Variant, ...] = (Variant.STACKING, Variant.NONSTANDARD_POSE, Variant.MISALIGNED)
+    """Which per-pair variants may be drawn (misalignment only ever for hexagon/square pairs)."""
 
 
 def generate_scene(spec: SceneSpec, seed: int) -> Scene:
@@ -225,7 +227,8 @@ def generate_scene(spec: SceneSpec, seed: int) -> Scene:
             options = [Variant.STACKING, Variant.NONSTANDARD_POSE]
             if ptype in (PairType.HEXAGON_PEG_IN_HOLE, PairType.SQUARE_PEG_IN_HOLE):
                 options.append(Variant.MISALIGNED)
-            variant = rng.choice(options)
+            options = [v for v in options if v in spec.pair_variants]
+            variant = rng.choice(options) if options else None
         else:
             variant = None
         pair = _add_pair(

@@ -17,6 +17,7 @@ from pegboard.scenes.generator import SceneSpec, generate_scene
 
 BENCH100_SEED = 20260
 TRAIN_SEED = 7100
+TRIALS_SEED = 3060
 S0_REF_ID = "S0_ref"
 
 
@@ -83,9 +84,39 @@ def _train(seed: int) -> list[Scene]:
     return scenes
 
 
+TRIAL_SUBGROUPS: dict[str, dict[str, object]] = {
+    # The paper's VI-C subgroups: planning dominated by pruning the LLM's basic plan, by supportive actions,
+    # and mixed edge cases. Small scenes (2-3 pairs) so a full simulated trial stays affordable.
+    "llm": {"pair_variants": (Variant.NONSTANDARD_POSE,), "variant_rate": 0.8, "holding_rate": 0.0},
+    "supp": {"pair_variants": (Variant.STACKING, Variant.MISALIGNED), "variant_rate": 0.9, "holding_rate": 0.5},
+    "mixed": {"variant_rate": 0.6, "holding_rate": 0.3},
+}
+
+
+def _trials60(seed: int) -> list[Scene]:
+    """The execution trial suite mirroring the paper's real-robot evaluation (VI-C): 30 independent and
+    30 dependent scenes, each group in three subgroups of 10 (ids ``trial_<i|d>_<subgroup><nn>``)."""
+    rng = random.Random(seed)
+    scenes: list[Scene] = []
+    k = 0
+    for dependency, tag in ((Dependency.INDEPENDENT, "i"), (Dependency.DEPENDENT, "d")):
+        for subgroup, options in TRIAL_SUBGROUPS.items():
+            for n in range(10):
+                spec = SceneSpec(
+                    scene_id=f"trial_{tag}_{subgroup}{n + 1:02d}",
+                    n_pairs=rng.choice((2, 3)),
+                    dependency=dependency,
+                    **options,  # type: ignore[arg-type]
+                )
+                scenes.append(generate_scene(spec, seed * 1000 + k))
+                k += 1
+    return scenes
+
+
 SUITES: dict[str, tuple[int, Callable[[int], list[Scene]]]] = {
     "bench100": (BENCH100_SEED, _bench100),
     "train": (TRAIN_SEED, _train),
+    "trials60": (TRIALS_SEED, _trials60),
     "s0_ref": (0, lambda _seed: [s0_ref()]),
 }
 """Suite name -> (seed, scene factory)."""
