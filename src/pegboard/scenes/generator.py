@@ -88,7 +88,13 @@ class _Builder:
         raise GenerationError(f"{self.scene_id}: no free spot for a {footprint_mm} mm part")
 
     def add(
-        self, cat: CatalogueEntry, prefix: str, *, yaw: float = 0.0, pose: Pose | None = None, mounted_on: str | None = None
+        self,
+        cat: CatalogueEntry,
+        prefix: str,
+        *,
+        yaw: float = 0.0,
+        pose: Pose | None = None,
+        mounted_on: str | None = None,
     ) -> Part:
         if pose is None:
             x, y = self.place(cat.footprint_mm)
