@@ -91,6 +91,10 @@ class Attempt(StrictModel):
     guide: list[str] = Field(default_factory=list, description="GUIDE: lines from the rule layer.")
     fail: list[str] = Field(default_factory=list, description="FAIL: lines from the dry-run layer.")
     accepted: bool = False
+    prompt_tokens: int | None = Field(default=None, ge=0, description="Tokens in the prompt, if the LLM said.")
+    completion_tokens: int | None = Field(default=None, ge=0, description="Tokens generated.")
+    latency_s: float | None = Field(default=None, ge=0, description="Wall time of the LLM call (0 if cached).")
+    cached: bool = Field(default=False, description="The response came from the response cache.")
 
 
 class PlanSource(str, Enum):
