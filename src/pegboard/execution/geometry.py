@@ -38,6 +38,7 @@ TIMESTEP_S = 0.0005
 CONTACT_SOLREF = (0.002, 1.0)
 CONTACT_SOLIMP = (0.95, 0.99, 0.0005, 0.5, 2.0)
 IMPRATIO = 10.0
+NOSLIP_ITERATIONS = 3
 PART_CONDIM = 3
 PAD_CONDIM = 4
 
@@ -171,6 +172,8 @@ class PartGeometry:
     """Females: height above the female's bottom at which a fully seated male's bottom face rests."""
 
 
+HUB_SHAFT_PIN_TOP_M = (SHAFT_COLLAR_MM + 8.0) * MM
+"""Top of a shaft that carries a hub gear: flush with the hub's disk top, below its stub."""
 GEAR_DISK_H_MM = 8.0
 """Thickness of every gear's toothed disk (catalogue GEAR_THICKNESS_MM)."""
 GEAR_GRASP_BELOW_TOP_M = 0.002
@@ -180,9 +183,12 @@ PAD_HEIGHT_M = 0.010
 GRASP_TOP_MARGIN_M = 0.0005
 
 
-def part_geometry(cat: CatalogueEntry) -> PartGeometry:
-    """Dimensions the skills need, derived from the catalogue entry."""
+def part_geometry(cat: CatalogueEntry, shaft_pin_top_m: float | None = None) -> PartGeometry:
+    """Dimensions the skills need, derived from the catalogue entry (and a shortened shaft pin, see
+    :func:`build_part`)."""
     h = cat.height_mm * MM
+    if cat.kind is PartKind.SHAFT and shaft_pin_top_m is not None:
+        h = shaft_pin_top_m
     if cat.kind is PartKind.PEG:
         return PartGeometry(h, cat.nominal_mm * MM, h - PAD_HEIGHT_M / 2 - GRASP_TOP_MARGIN_M)
     if cat.kind is PartKind.HOLE:
@@ -209,15 +215,20 @@ GEAR_RGBA = (0.2, 0.65, 0.35, 1.0)
 SHAFT_RGBA = (0.6, 0.6, 0.62, 1.0)
 
 
-def build_part(spec: mujoco.MjSpec, body: mujoco.MjsBody, name: str, cat: CatalogueEntry) -> PartGeometry:
-    """Add the geoms of catalogue part ``cat`` to ``body`` (names prefixed with ``name``)."""
-    geo = part_geometry(cat)
+def build_part(spec: mujoco.MjSpec, body: mujoco.MjsBody, name: str, cat: CatalogueEntry,
+               shaft_pin_top_m: float | None = None) -> PartGeometry:
+    """Add the geoms of catalogue part ``cat`` to ``body`` (names prefixed with ``name``).
+
+    ``shaft_pin_top_m`` shortens a shaft's pin: a shaft that carries a hub gear must end inside the hub (the
+    catalogue's 30 mm shaft would stick out through a hub gear's thinner stub, which no real part allows).
+    """
+    geo = part_geometry(cat, shaft_pin_top_m)
     if cat.kind is PartKind.PEG:
         _build_peg(spec, body, name, cat)
     elif cat.kind is PartKind.HOLE:
         _build_hole(body, name, cat)
     elif cat.kind is PartKind.SHAFT:
-        _build_shaft(body, name, cat)
+        _build_shaft(body, name, cat, geo.height_m)
     elif cat.kind is PartKind.GEAR:
         _build_gear(body, name, cat)
     else:
@@ -265,11 +276,11 @@ def _build_hole(body: mujoco.MjsBody, name: str, cat: CatalogueEntry) -> None:
     base.size = [half, half, floor / 2]
     base.pos = [0.0, 0.0, floor / 2]
     _style(base, GENERAL_FILTER, HOLE_RGBA)
-    add_ring(body, name, sides=sides, r_in_m=r_in, r_out_m=r_out, z0_m=floor, z1_m=h, filt=GENERAL_FILTER, rgba=HOLE_RGBA)
+    add_ring(body, name, sides=sides, r_in_m=r_in, r_out_m=r_out, z0_m=floor, z1_m=h, filt=GENERAL_FILTER,
+             rgba=HOLE_RGBA)
 
 
-def _build_shaft(body: mujoco.MjsBody, name: str, cat: CatalogueEntry) -> None:
-    h = cat.height_mm * MM
+def _build_shaft(body: mujoco.MjsBody, name: str, cat: CatalogueEntry, h: float) -> None:
     collar = SHAFT_FLANGE_COLLAR_MM * MM
     flange = body.add_geom()
     flange.name = f"{name}_flange"
@@ -290,13 +301,17 @@ def _build_gear(body: mujoco.MjsBody, name: str, cat: CatalogueEntry) -> None:
     r_out = (cat.outer_mm or cat.footprint_mm) * MM / 2
     r_bore = cat.nominal_mm * MM / 2
     hub = cat.shape is Shape.HUB_GEAR
-    # The solid outer disk carries the gear's contact with the table, fingers and parts. It is an annulus
-    # built from a coarse ring so the bore stays open for the shaft; the fine bore ring mates with shafts.
+    # The toothed disk is one solid cylinder for contacts with the table, fingers and other parts: shafts and
+    # stubs are invisible to it (collision bits), so only the bore ring below mates with them. One geom instead
+    # of a ring keeps a resting gear at four table contacts.
+    disk = body.add_geom()
+    disk.name = f"{name}_disk"
+    disk.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+    disk.size = [r_out, disk_h / 2, 0.0]
+    disk.pos = [0.0, 0.0, disk_h / 2]
+    disk.density = PART_DENSITY_KG_M3
+    _style(disk, GENERAL_FILTER, GEAR_RGBA)
     bore_wall = 1.5 * MM
-    add_ring(
-        body, f"{name}_disk", sides=16, r_in_m=r_bore + bore_wall, r_out_m=r_out, z0_m=0.0, z1_m=disk_h,
-        filt=GENERAL_FILTER, rgba=GEAR_RGBA, density=PART_DENSITY_KG_M3,
-    )
     add_ring(
         body, f"{name}_bore", sides=ROUND_RING_BOXES, r_in_m=r_bore, r_out_m=r_bore + bore_wall * 1.5,
         z0_m=0.0, z1_m=disk_h, filt=HUB_BORE_FILTER if hub else SPUR_BORE_FILTER, rgba=GEAR_RGBA,
@@ -325,3 +340,6 @@ def configure_physics(spec: mujoco.MjSpec) -> None:
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = IMPRATIO
+    # Soft friction lets a grasped part creep through the pads under a sustained push (~1 mm/s at 10 N);
+    # the no-slip post-pass removes the creep without stiffening the normal contact.
+    spec.option.noslip_iterations = NOSLIP_ITERATIONS

@@ -15,7 +15,6 @@ import mujoco
 import numpy as np
 
 from pegboard.execution.geometry import (
-    MM,
     PartGeometry,
     build_part,
     configure_physics,
@@ -126,12 +125,12 @@ def build_rig(
     mujoco.mju_mulQuat(q, qx, qz)
     mbody.quat = q.tolist()
     mgeo = build_part(spec, mbody, "male", male)
-    for name, kp, kv in (("x", RIG_XY_STIFFNESS_N_M, RIG_XY_DAMPING_NS_M), ("y", RIG_XY_STIFFNESS_N_M, RIG_XY_DAMPING_NS_M)):
+    for name in ("x", "y"):
         a = spec.add_actuator()
         a.name = f"servo_{name}"
         a.target = f"hand_{name}"
         a.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        a.set_to_position(kp=kp, kv=kv)
+        a.set_to_position(kp=RIG_XY_STIFFNESS_N_M, kv=RIG_XY_DAMPING_NS_M)
     fz = spec.add_actuator()
     fz.name = "force_z"
     fz.target = "hand_z"

@@ -49,6 +49,9 @@ class DecomposeResult(Artifact):
     mode: TaskMode
     llm: str = Field(description="backend/model that planned, e.g. embedded/gemma-3-270m-q4_k_m.")
     pairs: list[PairDecomposition]
+    planning_s_excluding_llm: float | None = Field(
+        default=None, ge=0.0, description="Wall-clock seconds of stage D minus the time spent in LLM calls."
+    )
 
     @property
     def plans(self) -> list[LocalPlan]:

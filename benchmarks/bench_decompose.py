@@ -1,0 +1,61 @@
+"""Stage D on a benchmark suite with a real language model: first-try success, recovery, cost.
+
+Resumable: each finished scene is written to the run directory and every LLM call to the response cache, so
+rerunning after an interruption continues, and rerunning a finished run replays it instantly.
+
+    .venv/bin/python benchmarks/bench_decompose.py --llm embedded --run-dir /tmp/pegboard-bench-d
+    .venv/bin/python benchmarks/bench_decompose.py --replay   # no model needed once the cache is filled
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from pegboard.llm import CacheMode, make_llm, packaged_cache_dir
+from pegboard.model.decompose import DecomposeResult
+from pegboard.perception.standin import NoisyTruthPerception
+from pegboard.planning.decompose.commands import run_suite
+
+logger = logging.getLogger("bench_decompose")
+
+PAPER_C0 = {"pairs": 510, "pairs_succeeded": 510, "first_try_success": 0.9118, "recovery_rate": 1.0,
+            "avg_extra_attempts": 0.18}
+"""The paper's Table III row for C0 (its LLM columns), for side-by-side reporting."""
+
+
+def main() -> None:
+    """Parse arguments, run (or resume / replay) the suite, print the metrics as JSON."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--suite", default="bench100")
+    parser.add_argument("--llm", default=None, help="backend or profile name (default: $PEGBOARD_LLM or embedded)")
+    parser.add_argument("--cache-dir", type=Path, default=packaged_cache_dir(),
+                        help="response cache to read and fill (default: the committed package cache)")
+    parser.add_argument("--run-dir", type=Path, default=Path("/tmp/pegboard-bench-decompose"))
+    parser.add_argument("--limit", type=int, default=None)
+    parser.add_argument("--scenes", nargs="*", default=None)
+    parser.add_argument("--replay", action="store_true", help="serve only from the cache; a miss is an error")
+    parser.add_argument("--perception-profile", default="finetuned", help="noisy-truth stand-in profile")
+    parser.add_argument("--perception-seed", type=int, default=0)
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    llm = make_llm(args.llm, cache_dir=args.cache_dir, cache_mode=CacheMode.REPLAY if args.replay else None,
+                   use_packaged_cache=False)
+
+    def progress(result: DecomposeResult, seconds: float) -> None:
+        first = sum(p.first_try for p in result.pairs)
+        logger.info("%s: %d pairs, %d first-try, %.1f s (cache hits %d, misses %d)", result.scene_id,
+                    len(result.pairs), first, seconds, llm.hits, llm.misses)
+
+    perceive = NoisyTruthPerception(profile=args.perception_profile, seed=args.perception_seed).observe
+    metrics = run_suite(args.suite, llm, perceive, args.run_dir, scene_ids=args.scenes, limit=args.limit,
+                        on_scene=progress)
+    report = {"measured": metrics.as_dict(), "paper_c0_table_iii": PAPER_C0, "llm": f"{llm.name}/{llm.model}",
+              "cache": {"hits": llm.hits, "misses": llm.misses}}
+    print(json.dumps(report, indent=1))  # noqa: T201 - a benchmark script reports on stdout
+
+
+if __name__ == "__main__":
+    main()

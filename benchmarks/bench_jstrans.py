@@ -1,0 +1,106 @@
+"""JS-Trans on bench100: Table V metrics, the A3.2 feature ablation, and stages S+T end to end.
+
+1. Table V: the shipped S0 checkpoint's micro/macro F1 and per-action TP/TN/FP/FN on every bench100 goal
+   pair (perception seed 0, oracle labels), next to the paper's S0 row.
+2. A3.2 (``--ablation``): the same training recipe with raw logit-difference features (S2), evaluated the
+   same way. A3.1 (raw image embeddings) cannot run: the noisy-truth perception stand-in has no image encoder.
+3. S+T: each pair's oracle plan stripped to its basic actions (what a perfect basic-action stage D would
+   emit), augmented by the shipped JS-Trans, merged by TOPO against the *perceived* S0_init, dry-run on the
+   true scene; reported as Table A4 columns, independent vs dependent, for T0 and every A4 variant.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_jstrans.py [--ablation] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+
+from pegboard.model import BASIC_ACTIONS, LocalPlan
+from pegboard.perception.standin import NoisyTruthPerception
+from pegboard.planning.augment.commands import PAPER_TABLE_V_S0
+from pegboard.planning.augment.features import FeatureKind
+from pegboard.planning.augment.network import load_shipped
+from pegboard.planning.augment.pipeline import augment
+from pegboard.planning.augment.training import TrainConfig, evaluate, train
+from pegboard.planning.topo import ABLATIONS, merge
+from pegboard.scenes import load_suite
+from pegboard.world.checker import dry_run
+from pegboard.world.oracle import local_plan
+from pegboard.world.perceived import perceived_kinds, perceived_state
+
+PERCEPTION_SEED = 0
+
+
+def basic_only(plan: LocalPlan) -> LocalPlan:
+    """The oracle plan without its supportive steps (implicit chain over the remaining basic steps)."""
+    return LocalPlan(pair_id=plan.pair_id, nodes=[n for n in plan.nodes if n.action in BASIC_ACTIONS])
+
+
+def stages_s_and_t(suite: str = "bench100", variant: str = "T0") -> dict[str, object]:
+    """Basic plans -> JS-Trans -> TOPO (one A4 variant) -> dry run, over a suite."""
+    model = load_shipped()
+    counts = {"independent": [0, 0], "dependent": [0, 0]}
+    unmet = steps = inputs = 0
+    aug_ms = topo_ms = 0.0
+    failures: list[str] = []
+    scenes = load_suite(suite).scenes
+    for scene in scenes:
+        obs = NoisyTruthPerception(seed=PERCEPTION_SEED).observe(scene)
+        plans = [basic_only(local_plan(scene, p)) for p in scene.goal_pairs]
+        t0 = time.perf_counter()
+        augmented = augment(plans, obs, model)
+        t1 = time.perf_counter()
+        result = merge(augmented, perceived_state(obs), perceived_kinds(obs), scene.id, ABLATIONS[variant])
+        t2 = time.perf_counter()
+        inputs += result.input_steps
+        aug_ms += 1000 * (t1 - t0)
+        topo_ms += 1000 * (t2 - t1)
+        report = dry_run(scene, [s.step for s in result.plan.steps], gids=[s.gid for s in result.plan.steps])
+        group = counts[scene.dependency.value]
+        group[1] += 1
+        group[0] += report.executable
+        unmet += report.unmet_count
+        steps += len(result.plan.steps)
+        if not report.executable:
+            failures.append(f"{scene.id}: " + "; ".join(f"{u.gid} {','.join(u.missing)}" for u in report.unmet[:3]))
+    n = len(scenes)
+    return {
+        "success_rate": round(100 * (counts["independent"][0] + counts["dependent"][0]) / n, 2),
+        "independent": f"{counts['independent'][0]}/{counts['independent'][1]}",
+        "dependent": f"{counts['dependent'][0]}/{counts['dependent'][1]}",
+        "avg_unmet": round(unmet / n, 3),
+        "avg_steps": round(steps / n, 2),
+        "reduction_ratio_pct": round(100 * (1 - steps / inputs), 2) if inputs else 0.0,
+        "augment_ms_per_scene": round(aug_ms / n, 2),
+        "topo_ms_per_scene": round(topo_ms / n, 2),
+        "failures": failures,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run and print the three reports (and optionally write JSON)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ablation", action="store_true", help="also train and evaluate A3.2 (logit features)")
+    parser.add_argument("--json", type=str, default=None)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    out: dict[str, object] = {"table_v_s0": evaluate(load_shipped()), "paper_s0": PAPER_TABLE_V_S0}
+    if args.ablation:
+        out["table_v_s2_logits"] = evaluate(train(TrainConfig(feature_kind=FeatureKind.LOGITS)))
+    out["stages_s_t"] = {variant: stages_s_and_t(variant=variant) for variant in ABLATIONS}
+    json.dump(out, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(out, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,155 @@
+"""TOPO scaling: merge time and peak memory on scenes of 5, 20, 50, 100 and 200 pairs.
+
+The scene generator places at most about 20 pairs in the UR3 workspace (``generate_scene`` raises
+``GenerationError`` beyond that), so larger scenes are *tiled*: independent generated scenes of at most
+:data:`TILE_PAIRS` pairs whose part and pair ids are prefixed per tile and merged into one scene (poses
+overlap, which TOPO never looks at). Two regimes are timed:
+
+- ``free``: the gripper starts empty, so no cross-pair edge exists and safeguard (i) chains the pairs;
+- ``held``: one distractor starts in the gripper, so every pair's local plan releases it and every pair's
+  terminal projects ``gripper_free`` onto every other pair (the quadratic worst case of Algorithm 4,
+  resolved in input order, then pruned).
+
+Local plans are the oracle's (computed per tile, outside the timing). Each TOPO run is timed over
+:data:`REPEATS` repetitions (best of), and peak memory is measured with ``tracemalloc`` on a separate run.
+Every merged plan is dry-run on the true scene. Usage::
+
+    .venv/bin/python benchmarks/bench_topo.py [--sizes 5 20 50 100 200] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+import tracemalloc
+
+from pegboard.model import LocalPlan, Pair, Part, PartKind, Pose, Scene, Task, TaskMode
+from pegboard.planning.topo import merge
+from pegboard.scenes.catalogue import CATALOGUE
+from pegboard.scenes.generator import SceneSpec, generate_scene
+from pegboard.world.checker import dry_run
+from pegboard.world.oracle import local_plan
+from pegboard.world.state import initial_state, part_kinds
+
+LOG = logging.getLogger("bench_topo")
+
+SIZES = (5, 20, 50, 100, 200)
+TILE_PAIRS = 10
+REPEATS = 5
+BASE_SEED = 4242
+HELD_ID = "held_distractor"
+
+
+def _held_part() -> Part:
+    cat = CATALOGUE["peg_square_S"]
+    return Part(id=HELD_ID, kind=cat.kind, shape=cat.shape, size=cat.size, catalogue_id=cat.id,
+                nominal_mm=cat.nominal_mm, pose=Pose(x_m=0.3, z_m=0.25), in_gripper=True)
+
+
+def _tile(k: int, size: int, *, held: bool, seed: int) -> Scene:
+    """Generated tile ``k`` with ids prefixed ``t<k>_`` (and the shared held distractor if ``held``)."""
+    tile = generate_scene(SceneSpec(scene_id=f"tile{k}", n_pairs=size, holding_rate=0.0), seed + k)
+    prefix = f"t{k}_"
+    parts: list[Part] = []
+    for part in tile.parts:
+        if part.kind is PartKind.GRIPPER:
+            continue
+        update: dict[str, object] = {"id": prefix + part.id}
+        if part.rests_on:
+            update["rests_on"] = prefix + part.rests_on
+        if part.mounted_on:
+            update["mounted_on"] = prefix + part.mounted_on
+        parts.append(part.model_copy(update=update))
+    if held:
+        parts.append(_held_part())
+    pairs = [p.model_copy(update={"id": prefix + p.id, "male": prefix + p.male, "female": prefix + p.female})
+             for p in tile.pairs]
+    gripper = next(p for p in tile.parts if p.kind is PartKind.GRIPPER)
+    task = Task(instruction="assemble everything", mode=TaskMode.MACRO, selected_pairs=[p.id for p in pairs])
+    return Scene(id=f"tile{k}", seed=tile.seed, parts=[*parts, gripper], pairs=pairs, task=task)
+
+
+def tiled_scene(n_pairs: int, *, held: bool, seed: int = BASE_SEED) -> tuple[Scene, list[LocalPlan]]:
+    """An independent scene of ``n_pairs`` pairs built from generated tiles, and its oracle local plans.
+
+    Tiles share no part (only the gripper and, if ``held``, the distractor in it), so a pair's oracle local
+    plan computed on its tile is its oracle local plan in the merged scene; computing it per tile keeps the
+    oracle's search small.
+    """
+    parts: list[Part] = []
+    pairs: list[Pair] = []
+    plans: list[LocalPlan] = []
+    k = 0
+    while len(pairs) < n_pairs:
+        tile = _tile(k, min(TILE_PAIRS, n_pairs - len(pairs)), held=held, seed=seed)
+        plans += [local_plan(tile, p) for p in tile.goal_pairs]
+        parts += [p for p in tile.parts if p.kind is not PartKind.GRIPPER and p.id != HELD_ID]
+        pairs += tile.pairs
+        gripper = tile.parts[-1]
+        k += 1
+    if held:
+        parts.append(_held_part())
+    task = Task(instruction="assemble everything", mode=TaskMode.MACRO, selected_pairs=[p.id for p in pairs])
+    scene = Scene(id=f"scale{n_pairs}{'_held' if held else ''}", seed=seed, parts=[*parts, gripper], pairs=pairs,
+                  task=task)
+    return scene, plans
+
+
+def measure(scene: Scene, plans: list[LocalPlan]) -> dict[str, object]:
+    """Best-of time, tracemalloc peak, graph sizes and the dry-run verdict of one TOPO merge."""
+    s0, kinds = initial_state(scene), part_kinds(scene)
+    best = float("inf")
+    result = None
+    for _ in range(REPEATS):
+        start = time.perf_counter()
+        result = merge(plans, s0, kinds, scene.id)
+        best = min(best, time.perf_counter() - start)
+    tracemalloc.start()
+    merge(plans, s0, kinds, scene.id)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert result is not None
+    report = dry_run(scene, [s.step for s in result.plan.steps])
+    return {
+        "pairs": len(plans),
+        "nodes": result.input_steps,
+        "cross_edges": len(result.cross.edges),
+        "rejected": len(result.cross.rejected),
+        "sequential_edges": len(result.cross.sequential),
+        "removed_nodes": len(result.pruning.removed_nodes),
+        "steps": len(result.plan.steps),
+        "time_ms": round(1000 * best, 2),
+        "peak_mib": round(peak / 2**20, 3),
+        "executable": report.executable,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark and print a table (and optionally write JSON)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
+    parser.add_argument("--json", type=str, default=None)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    rows: list[dict[str, object]] = []
+    for held in (False, True):
+        for n in args.sizes:
+            scene, plans = tiled_scene(n, held=held)
+            row = {"regime": "held" if held else "free", **measure(scene, plans)}
+            rows.append(row)
+            sys.stdout.write(
+                f"{row['regime']:>4} pairs={row['pairs']:>4} nodes={row['nodes']:>5} cross={row['cross_edges']:>6} "
+                f"removed={row['removed_nodes']:>4} time={row['time_ms']:>9.2f} ms "
+                f"peak={row['peak_mib']:>7.3f} MiB executable={row['executable']}\n"
+            )
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(rows, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,89 @@
+"""Stage backends with the pipeline's calling convention, and the default registry and C0 configuration.
+
+Each adapter takes the stage's typed inputs plus keyword options (the options are part of the cache key) and
+returns a typed artifact. Heavy imports (torch, llama.cpp) happen inside the adapter, when the stage runs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pegboard.evaluation.pipeline import PipelineConfig, PipelineError, StageChoice, StageRegistry
+from pegboard.model import GlobalPlan, LocalPlanSet, Observation, Scene
+
+
+def perceive_noisy_truth(scene: Scene, *, profile: str = "finetuned", seed: int = 0) -> Observation:
+    """P: the calibrated perception stand-in (``noisy-truth``)."""
+    from pegboard.perception import NoisyTruthPerception
+
+    return NoisyTruthPerception(profile=profile, seed=seed).observe(scene)
+
+
+def decompose_llm(
+    observation: Observation,
+    instruction: str,
+    *,
+    llm: str | None = None,
+    max_rounds: int = 5,
+    history_window: int = 3,
+    seed: int = 0,
+    cache_mode: str | None = None,
+) -> LocalPlanSet:
+    """D: LLM local task graphs with the sanity loop; ``llm`` names a backend/profile (default: configured)."""
+    from pegboard.llm import make_llm
+    from pegboard.planning.decompose import LoopConfig, PairSelectionError, decompose
+
+    backend = make_llm(llm, cache_mode=cache_mode)
+    config = LoopConfig(max_rounds=max_rounds, history_window=history_window, seed=seed, record_prompts=False)
+    try:
+        plans = decompose(observation, instruction, backend, config=config)
+    except PairSelectionError as err:
+        raise PipelineError(f"pair selection: {err}") from err
+    return LocalPlanSet(scene_id=observation.scene_id, stage="D", plans=plans)
+
+
+def augment_jstrans(plans: LocalPlanSet, observation: Observation, **_: Any) -> LocalPlanSet:
+    """S: JS-Trans with the shipped checkpoint."""
+    from pegboard.planning.augment import augment
+
+    return LocalPlanSet(scene_id=plans.scene_id, stage="S", plans=augment(plans.plans, observation))
+
+
+def augment_identity(plans: LocalPlanSet, observation: Observation, **_: Any) -> LocalPlanSet:
+    """S bypassed (ablation A2's S3: Aug(pi) = pi)."""
+    return LocalPlanSet(scene_id=plans.scene_id, stage="S", plans=list(plans.plans))
+
+
+def topo_merge(
+    plans: LocalPlanSet, observation: Observation, *, cross: bool = True, prune: bool = True, staged: bool = True
+) -> GlobalPlan:
+    """T: TOPO; ``cross``/``prune``/``staged`` off give the A4 ablations w.o. cross / prune / stage."""
+    from pegboard.planning.topo import TopoConfig, TopoError, topo
+
+    try:
+        return topo(plans.plans, observation, plans.scene_id, TopoConfig(cross=cross, prune=prune, staged=staged))
+    except TopoError as err:
+        raise PipelineError(f"TOPO: {err}") from err
+
+
+def default_registry() -> StageRegistry:
+    """A fresh registry with every built-in stage backend."""
+    registry = StageRegistry()
+    registry.register("P", "noisy-truth", perceive_noisy_truth)
+    registry.register("D", "llm", decompose_llm)
+    registry.register("S", "jstrans", augment_jstrans)
+    registry.register("S", "identity", augment_identity)
+    registry.register("T", "topo", topo_merge)
+    return registry
+
+
+def c0_config(
+    *, llm: str | None = None, perception_profile: str = "finetuned", perception_seed: int = 0
+) -> PipelineConfig:
+    """The paper's C0 / A0 configuration: P0 -> D0 -> S0 -> T0."""
+    return PipelineConfig(
+        perception=StageChoice("noisy-truth", {"profile": perception_profile, "seed": perception_seed}),
+        decompose=StageChoice("llm", {"llm": llm} if llm else {}),
+        augment=StageChoice("jstrans"),
+        topo=StageChoice("topo"),
+    )

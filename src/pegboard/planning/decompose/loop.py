@@ -1,0 +1,159 @@
+"""GenerateAndValidate (Algorithm 2): LLM -> chain graph -> rule prune -> dry run, with history back-injection.
+
+Each round asks the model for a plan given w_{t,j} and the planning history h_{t,j}; parses it; prunes it
+(GUIDE:); dry-runs it (FAIL:). A plan with no FAIL: is accepted (with the rule layer's edits). Otherwise the
+tried plan, all FAIL: and all GUIDE: lines are appended to the history, of which the most recent
+``history_window`` entries go into the next prompt. After ``max_rounds`` rejected rounds the deterministic
+fallback plan is returned. Every round is recorded as an :class:`~pegboard.model.Attempt`; malformed output and
+backend errors (other than an unreachable backend) are FAIL: lines, never exceptions.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from dataclasses import dataclass, field
+
+from pegboard.llm import LLMBackend, LLMError, LLMUnavailableError
+from pegboard.model import ActionName, Attempt, LocalPlan, PlanSource, PlanStep, WorldState
+from pegboard.model.decompose import LLMCall
+from pegboard.planning.decompose.parse import FAIL_MALFORMED, parse_plan
+from pegboard.planning.decompose.prompt import (
+    MAX_PLAN_STEPS,
+    ROLE_TYPED,
+    STOP_SEQUENCES,
+    HistoryEntry,
+    build_prompt,
+    plan_json,
+    plan_schema,
+)
+from pegboard.planning.decompose.sanity import PairContext, dry_run_check, rule_prune
+from pegboard.world.actions import step_for
+
+logger = logging.getLogger(__name__)
+
+MAX_ROUNDS = 5
+HISTORY_WINDOW = 3
+MAX_NEW_TOKENS = 96
+"""Enough for an 8-step compact plan with the grammar (about 9 tokens per step)."""
+FIRST_TEMPERATURE = 0.0
+RETRY_TEMPERATURE = 1.0
+"""Greedy first; later rounds sample, so a repeated prompt can still yield a different plan."""
+FALLBACK_MAX_LENGTH = 6
+FAIL_BACKEND = FAIL_MALFORMED
+"""Prefix of the FAIL: line recorded when the backend raised instead of answering."""
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Knobs of the sanity loop (defaults are the paper's: 5 rounds, a window of 3 histories)."""
+
+    max_rounds: int = MAX_ROUNDS
+    history_window: int = HISTORY_WINDOW
+    max_tokens: int = MAX_NEW_TOKENS
+    first_temperature: float = FIRST_TEMPERATURE
+    retry_temperature: float = RETRY_TEMPERATURE
+    seed: int = 0
+    role_typed_schema: bool = ROLE_TYPED
+    max_steps: int = MAX_PLAN_STEPS
+    record_prompts: bool = True
+
+
+@dataclass
+class LoopOutcome:
+    """The local plan, the LLM calls it took, and the supportive needs its accepted plan leaves to stage S."""
+
+    plan: LocalPlan
+    calls: list[LLMCall] = field(default_factory=list)
+    deferred: list[str] = field(default_factory=list)
+
+
+def _candidates(ctx: PairContext) -> list[PlanStep]:
+    m, f = ctx.pair.male, ctx.pair.female
+    return [
+        step_for(ActionName.LOCALIZE, f, "c1"),
+        step_for(ActionName.LOCALIZE, m, "c2"),
+        step_for(ActionName.PICK, m, "c3"),
+        step_for(ActionName.INSERT, m, "c4", into=f),
+    ]
+
+
+def fallback_plan(ctx: PairContext) -> list[PlanStep]:
+    """The deterministic fallback: the shortest basic-action plan that passes the dry run (breadth-first over
+    localize/pick/insert of the pair's two parts), or the canonical four steps when none does."""
+    candidates = _candidates(ctx)
+    for length in range(1, FALLBACK_MAX_LENGTH + 1):
+        for combo in itertools.product(candidates, repeat=length):
+            steps = [s.model_copy(update={"id": f"v{i + 1}"}) for i, s in enumerate(combo)]
+            if dry_run_check(steps, [], ctx).valid:
+                return steps
+    logger.warning("pair %s: no basic plan passes the dry run on the perceived state; using the canonical one",
+                   ctx.pair.id)
+    return [s.model_copy(update={"id": f"v{i + 1}"}) for i, s in enumerate(candidates)]
+
+
+def generate_and_validate(
+    ws: WorldState, ctx: PairContext, llm: LLMBackend, config: LoopConfig | None = None
+) -> LoopOutcome:
+    """Algorithm 2 for one pair. Raises :class:`LLMUnavailableError` only if the backend cannot be reached."""
+    config = config or LoopConfig()
+    known = set(ctx.kinds)
+    schema = plan_schema(ctx.pair.male, ctx.pair.female, ctx.kinds, role_typed=config.role_typed_schema,
+                         max_steps=config.max_steps)
+    history: list[HistoryEntry] = []
+    attempts: list[Attempt] = []
+    calls: list[LLMCall] = []
+    for k in range(1, config.max_rounds + 1):
+        window = history[-config.history_window:] if config.history_window > 0 else []
+        prompt = build_prompt(ws, window)
+        temperature = config.first_temperature if k == 1 else config.retry_temperature
+        text = ""
+        try:
+            completion = llm.complete(
+                prompt, json_schema=schema, max_tokens=config.max_tokens, temperature=temperature,
+                seed=config.seed + k - 1, stop=STOP_SEQUENCES,
+            )
+            text = completion.text
+            calls.append(LLMCall(
+                attempt=k, backend=completion.backend, model=completion.model,
+                prompt_tokens=completion.prompt_tokens, completion_tokens=completion.completion_tokens,
+                latency_s=completion.latency_s, cached=completion.cached,
+            ))
+            parsed = parse_plan(text, known, pair_id=ctx.pair.id)
+        except LLMUnavailableError:
+            raise
+        except LLMError as err:
+            calls.append(LLMCall(attempt=k, backend=llm.name, model=llm.model, prompt_tokens=0,
+                                 completion_tokens=0, latency_s=0.0, error=str(err)))
+            attempts.append(Attempt(index=k, prompt=prompt if config.record_prompts else None, response=None,
+                                    fail=[f"{FAIL_BACKEND}: the language model failed: {err}"]))
+            continue
+        guide: list[str] = []
+        fail = list(parsed.fail)
+        steps, edges = parsed.steps, parsed.edges
+        # The rule layer rewrites chains; a model that gave its own DAG edges is dry-run as given.
+        if parsed.ok and not parsed.edges:
+            rules = rule_prune(parsed.steps, ctx)
+            guide, steps, edges = rules.guide, rules.steps, rules.edges
+        deferred: list[str] = []
+        if not fail:
+            check = dry_run_check(steps, edges, ctx)
+            fail, deferred = check.fail, check.deferred
+        accepted = not fail
+        attempts.append(Attempt(
+            index=k, prompt=prompt if config.record_prompts else None, response=text,
+            steps=parsed.steps, guide=guide, fail=fail, accepted=accepted,
+        ))
+        if accepted:
+            plan = LocalPlan(pair_id=ctx.pair.id, nodes=steps, edges=edges, source=PlanSource.LLM, attempts=attempts)
+            return LoopOutcome(plan=plan, calls=calls, deferred=deferred)
+        tried = plan_json(parsed.steps) if parsed.steps and not parsed.fail else text.strip() or "(empty output)"
+        history.append(HistoryEntry(tried=tried, fail=tuple(fail), guide=tuple(guide)))
+        logger.debug("pair %s round %d rejected: %s", ctx.pair.id, k, "; ".join(fail))
+    steps = fallback_plan(ctx)
+    check = dry_run_check(steps, [], ctx)
+    plan = LocalPlan(pair_id=ctx.pair.id, nodes=steps, source=PlanSource.FALLBACK, attempts=attempts)
+    return LoopOutcome(plan=plan, calls=calls, deferred=check.deferred)
+
+
+__all__ = ["FAIL_BACKEND", "LoopConfig", "LoopOutcome", "fallback_plan", "generate_and_validate"]

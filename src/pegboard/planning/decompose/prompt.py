@@ -1,0 +1,177 @@
+"""The stage-D prompt and its output schema.
+
+Layout, chosen for a small base model and for llama.cpp's prefix KV-cache reuse:
+
+1. a fixed prefix (task statement, the three basic actions, four worked examples) that is byte-identical for
+   every call, so llama.cpp evaluates it once and reuses it;
+2. the pair's world state w_{t,j} in a compact line format;
+3. the planning history h_{t,j} (tried plan, FAIL:, GUIDE: lines of the most recent attempts);
+4. ``plan:`` after which the model writes ``{"steps": [[action, part, ...], ...]}``.
+
+The output schema is derived from the action table: each step is ``[action, target, *role params]`` in the
+order of the action's roles, and every part slot lists only the pair's parts whose perceived kind the role
+accepts (so ``pick`` can name only a movable part). :data:`ROLE_TYPED` can be switched off to offer every part
+in every slot (an ablation that shows how much the grammar helps).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from pegboard.model import BASIC_ACTIONS, ActionName, ComponentState, PartKind, PlanStep, WorldState
+from pegboard.world import ACTION_TABLE, RoleSource
+
+PLAN_KEY = "steps"
+PLAN_CUE = "plan: "
+STOP_SEQUENCES: tuple[str, ...] = ("\n\n",)
+MAX_PLAN_STEPS = 8
+MAX_HISTORY_TEXT_CHARS = 400
+"""A tried plan longer than this is shown truncated in the history (malformed output can be long)."""
+
+INTRO = """Robot assembly planner. Plan ONE pair using only these basic actions:
+["localize", X] = look at part X and record its pose; ["pick", X] = grasp the male part X;
+["insert", X, Y] = put the held male X into (or onto) the female Y.
+A part must be localized before it is picked; picking moves it. The female must be localized before insert.
+If the gripper already holds the male, do not pick it again. Ignore blockers and rotation: other modules handle them.
+Answer with JSON only.
+"""
+
+
+def role_params(action: ActionName) -> list[str]:
+    """The positional slots of a compact step after the action: the target, then each role param name."""
+    schema = ACTION_TABLE[action]
+    return ["target", *(r.param or r.name for r in schema.roles if r.source is RoleSource.PARAM)]
+
+
+def step_to_compact(step: PlanStep) -> list[str]:
+    """``insert(peg_1, into=hole_1)`` -> ``["insert", "peg_1", "hole_1"]``."""
+    params = [str(step.params.get(p, "?")) for p in role_params(step.action)[1:]]
+    return [step.action.value, step.target, *params]
+
+
+def plan_json(steps: Sequence[PlanStep]) -> str:
+    """The compact JSON text of a plan, exactly as the model is asked to write it."""
+    return json.dumps({PLAN_KEY: [step_to_compact(s) for s in steps]}, separators=(",", ":"))
+
+
+def _component_line(role: str, c: ComponentState) -> str:
+    size = f" {c.size_mm:.1f}mm" if c.size_mm is not None else ""
+    states = " ".join(v for k, v in c.states.items() if k != "gear_shaft_exist")
+    blocked = f" under {','.join(c.blocked_by)}" if c.blocked_by else ""
+    return f"{role} {c.id}: {c.shape.replace('_', ' ')} {c.category}{size} {states}{blocked}".rstrip()
+
+
+def render_world_state(ws: WorldState) -> str:
+    """w_{t,j} as the prompt shows it (a few short lines)."""
+    joiner = "into" if ws.female.category == PartKind.HOLE.value else "onto"
+    ee = ws.end_effector
+    gripper = f"holding {ee.holding}" if ee.holding else "empty"
+    lines = [
+        f"pair: {ws.male.id} {joiner} {ws.female.id} ({ws.pair_type.replace('_', ' ')})",
+        _component_line("male", ws.male),
+        _component_line("female", ws.female),
+        f"gripper: {gripper} at ({ee.pose.x_m:.2f},{ee.pose.y_m:.2f},{ee.pose.z_m:.2f})",
+        f"goal: {ws.goal}",
+    ]
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class HistoryEntry:
+    """One tried plan and what the sanity check said about it (an element of h_{t,j})."""
+
+    tried: str
+    fail: tuple[str, ...]
+    guide: tuple[str, ...]
+
+    def render(self) -> str:
+        """``tried plan:`` line followed by every FAIL: and GUIDE: line."""
+        tried = self.tried if len(self.tried) <= MAX_HISTORY_TEXT_CHARS else self.tried[:MAX_HISTORY_TEXT_CHARS] + "..."
+        return "\n".join([f"tried plan: {tried}", *self.fail, *self.guide])
+
+
+def _example(ws: str, plan: str, history: str = "") -> str:
+    return f"{ws}\n{history}{PLAN_CUE}{plan}\n"
+
+
+_EXAMPLES = (
+    _example(
+        "pair: peg_7 into hole_4 (circle peg in hole)\n"
+        "male peg_7: circle peg 12.0mm visible free\n"
+        "female hole_4: circle hole 12.5mm visible aligned\n"
+        "gripper: empty at (0.30,0.00,0.25)\n"
+        "goal: inserted(peg_7,hole_4)",
+        '{"steps":[["localize","hole_4"],["localize","peg_7"],["pick","peg_7"],["insert","peg_7","hole_4"]]}',
+    ),
+    _example(
+        "pair: gear_2 onto shaft_5 (gear on shaft)\n"
+        "male gear_2: spur gear gear 8.5mm occluded free under peg_9\n"
+        "female shaft_5: circle shaft 8.0mm visible\n"
+        "gripper: empty at (0.30,0.00,0.25)\n"
+        "goal: inserted(gear_2,shaft_5)",
+        '{"steps":[["localize","gear_2"],["pick","gear_2"],["localize","shaft_5"],["insert","gear_2","shaft_5"]]}',
+    ),
+    _example(
+        "pair: peg_3 into hole_9 (square peg in hole)\n"
+        "male peg_3: square peg 10.0mm visible grasped\n"
+        "female hole_9: square hole 10.5mm visible misaligned\n"
+        "gripper: holding peg_3 at (0.30,0.00,0.25)\n"
+        "goal: inserted(peg_3,hole_9)",
+        '{"steps":[["localize","hole_9"],["insert","peg_3","hole_9"]]}',
+    ),
+    _example(
+        "pair: gear_6 onto gear_5 (gear on gear)\n"
+        "male gear_6: spur gear gear 6.5mm visible free\n"
+        "female gear_5: hub gear gear 8.5mm visible free\n"
+        "gripper: empty at (0.30,0.00,0.25)\n"
+        "goal: inserted(gear_6,gear_5)",
+        '{"steps":[["localize","gear_5"],["localize","gear_6"],["pick","gear_6"],["insert","gear_6","gear_5"]]}',
+    ),
+)
+"""Worked examples. No example shows a history: with one, gemma-3-270m copied the example's faulty tried plan
+into its first answers (2 of 12 first plans right instead of 10 of 12 on a bench100 sample)."""
+
+FEW_SHOT_PREFIX = INTRO + "\n" + "\n".join(_EXAMPLES) + "\n"
+"""The fixed prefix of every stage-D prompt (never formatted per call: llama.cpp reuses its KV cache)."""
+
+
+def build_prompt(ws: WorldState, history: Sequence[HistoryEntry]) -> str:
+    """Prefix + world state + history (oldest first) + the plan cue."""
+    hist = "".join(entry.render() + "\n" for entry in history)
+    return f"{FEW_SHOT_PREFIX}{render_world_state(ws)}\n{hist}{PLAN_CUE}"
+
+
+ROLE_TYPED = True
+
+
+def plan_schema(
+    male: str,
+    female: str,
+    kinds: dict[str, PartKind],
+    *,
+    role_typed: bool = ROLE_TYPED,
+    max_steps: int = MAX_PLAN_STEPS,
+) -> dict[str, Any]:
+    """JSON schema of a compact basic-action plan for one pair, derived from the action table's roles."""
+    parts = [male, female]
+    variants: list[dict[str, Any]] = []
+    for action in BASIC_ACTIONS:
+        schema = ACTION_TABLE[action]
+        slots: list[dict[str, Any]] = [{"const": action.value}]
+        for role in schema.roles:
+            if role.source not in (RoleSource.TARGET, RoleSource.PARAM):
+                continue
+            allowed = [p for p in parts if kinds.get(p) in role.kinds] if role_typed else parts
+            slots.append({"enum": allowed or parts})
+        variants.append(
+            {"type": "array", "prefixItems": slots, "items": False, "minItems": len(slots), "maxItems": len(slots)}
+        )
+    return {
+        "type": "object",
+        "properties": {PLAN_KEY: {"type": "array", "items": {"anyOf": variants}, "minItems": 1, "maxItems": max_steps}},
+        "required": [PLAN_KEY],
+        "additionalProperties": False,
+    }

@@ -1,0 +1,29 @@
+"""Stage T — TOPO: token precondition/effect projection and global topological coordination (paper IV-D).
+
+``topo(local_plans, observation, scene_id, config) -> GlobalPlan`` is the stage; :func:`merge` is the same
+from an explicit initial state and also returns what each algorithm did. Algorithms 4-6 live in
+:mod:`.dependencies` and :mod:`.sort`; the global graph and Pre/Eff extraction in :mod:`.graph`.
+
+Where the paper is silent, the choices are documented where they are made: signed-literal effects and
+atom keys (:mod:`.dependencies`), Delta(F_i) as the pair's net change, mutual providers resolved in input
+order, transitive internal predecessors in the pruning, node removal after pruning, a demand-driven DFS for
+the coarse topological sort (:mod:`.sort`), and one extension beyond the paper that is on by default and
+switchable (``TopoConfig.protect_initial``): protecting initial-state tokens from other pairs' deletions.
+"""
+
+from pegboard.planning.topo.dependencies import projection, provides
+from pegboard.planning.topo.graph import (
+    GID_SEPARATOR,
+    GlobalGraph,
+    TopoCycleError,
+    TopoError,
+    TopoInputError,
+    build_global_graph,
+    gid,
+)
+from pegboard.planning.topo.pipeline import ABLATIONS, PLANNER_NAME, TopoConfig, TopoResult, merge, topo
+
+__all__ = [
+    "ABLATIONS", "GID_SEPARATOR", "PLANNER_NAME", "GlobalGraph", "TopoConfig", "TopoCycleError", "TopoError",
+    "TopoInputError", "TopoResult", "build_global_graph", "gid", "merge", "projection", "provides", "topo",
+]

@@ -1,0 +1,168 @@
+"""The behaviour tree: compilation, action-table preconditions, simulated-time timeouts, recovery and faults."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+import py_trees
+import pytest
+from py_trees.common import Status
+
+from pegboard.execution.bt import (
+    ExecutionContext,
+    SimTimeout,
+    compile_tree,
+    missing_preconditions,
+    render_dot,
+    render_text,
+    repair_step,
+)
+from pegboard.execution.cell import Cell
+from pegboard.execution.executor import ExecuteOptions, execute_plan
+from pegboard.model import ActionName, PlanStep, Shape, SizeClass
+from pegboard.world.actions import ACTION_TABLE
+from pegboard.world.oracle import global_plan
+from pegboard.world.state import initial_state, part_kinds
+from pegboard.world.tokens import tok
+
+if TYPE_CHECKING:
+    from conftest import SceneFactory
+
+
+def _ctx(scene):  # type: ignore[no-untyped-def]
+    # Symbolic checks need no simulator.
+    return ExecutionContext(scene=scene, skills=None, symbolic=initial_state(scene),  # type: ignore[arg-type]
+                            kinds=part_kinds(scene))
+
+
+def test_tree_has_one_guarded_retrying_subtree_per_step(scenes: SceneFactory) -> None:
+    scene = scenes.peg()
+    plan = global_plan(scene)
+    root = compile_tree(plan)
+    assert len(root.children) == len(plan.steps)
+    text = render_text(root)
+    for gs in plan.steps:
+        assert gs.step.describe() in text and gs.gid in text
+    assert "force monitor" in text and "recovery" in text and "timeout" in text
+    assert "digraph" in render_dot(root)
+
+
+def test_preconditions_come_from_the_action_table(scenes: SceneFactory) -> None:
+    scene = scenes.peg()
+    ctx = _ctx(scene)
+    insert = PlanStep(id="x", action=ActionName.INSERT, target="peg_1", params={"into": "hole_1"})
+    missing = missing_preconditions(ctx, insert)
+    assert set(missing) == {tok("holding", "peg_1"), tok("localized", "hole_1")}
+    # Exactly the action table's templates, grounded.
+    assert {t.key for t in missing} <= {tpl.key for tpl in ACTION_TABLE[ActionName.INSERT].pre}
+
+
+def test_repairs_are_found_from_action_effects(scenes: SceneFactory) -> None:
+    ctx = _ctx(scenes.peg())
+    fix = repair_step(tok("localized", "hole_1"), ctx)
+    assert fix is not None and fix.action is ActionName.LOCALIZE and fix.target == "hole_1"
+    fix = repair_step(tok("holding", "peg_1"), ctx)
+    assert fix is not None and fix.action is ActionName.PICK
+    assert repair_step(tok("aligned", "hole_1"), ctx) is not None  # align adds aligned(f) for its target
+    assert repair_step(tok("fits", "peg_1", "hole_1"), ctx) is None
+
+
+def test_sim_timeout_reads_the_simulated_clock_not_the_wall() -> None:
+    now = [0.0]
+    node = SimTimeout("t", py_trees.behaviours.Running("run"), lambda: now[0], duration_s=5.0)
+    node.tick_once()
+    assert node.status == Status.RUNNING
+    now[0] = 4.9
+    node.tick_once()
+    assert node.status == Status.RUNNING
+    now[0] = 5.1
+    node.tick_once()
+    assert node.status == Status.FAILURE
+
+
+def test_oracle_plan_executes_to_an_assembled_state(scenes: SceneFactory) -> None:
+    scene = scenes.peg(Shape.SQUARE)
+    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(record_trace=True))
+    assert trace.success, trace.cause
+    assert all(s.status.value == "success" for s in trace.steps)
+    assert trace.pairs[0].assembled
+    assert "inserted(peg_1,hole_1)" in trace.final_state
+    assert trace.real_time_factor > 1.0
+    assert trace.ticks and trace.ft
+    assert len(trace.ft) == pytest.approx(trace.sim_time_s / 0.01, rel=0.05)
+
+
+JAM_YAW_DEG = 1.9
+"""Within the planner's 2 degree align tolerance (symbolically aligned), but a 22 mm square peg with 0.5 mm
+clearance only passes below about 1.3 degrees, so it lands on the rim."""
+
+
+def test_ft_overload_stops_the_skill_and_recovers(scenes: SceneFactory) -> None:
+    scene = scenes.peg(Shape.SQUARE, SizeClass.L, hole_yaw=JAM_YAW_DEG)
+    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(safety_force_n=8.0, max_reentries=1))
+    assert not trace.success
+    insert = next(s for s in trace.steps if s.action == "insert")
+    assert insert.status.value == "failure" and "F/T limit" in (insert.cause or "")
+    assert insert.attempts == 2  # first try plus one re-entry after recovery
+    assert trace.recoveries == 2
+    assert trace.failed_step == insert.gid
+    assert not trace.pairs[0].assembled
+
+
+def test_knocked_out_part_is_caught_by_the_drop_guard_and_repicked(scenes: SceneFactory) -> None:
+    scene = scenes.peg()
+    knocked = []
+
+    def knock(cell: Cell, t: float) -> None:
+        # Once the peg is carried high, knock it out of the fingers onto a free spot of the table.
+        h = cell.parts["peg_1"]
+        if not knocked and cell.part_pos("peg_1")[2] > 0.1:
+            adr = h.qpos_adr
+            assert adr is not None
+            cell.data.qpos[adr:adr + 3] = [0.2, -0.26, 0.0]
+            cell.data.qpos[adr + 3:adr + 7] = [1.0, 0.0, 0.0, 0.0]
+            dof = cell.model.jnt_dofadr[cell.model.body_jntadr[h.body_id]]
+            cell.data.qvel[dof:dof + 6] = 0.0
+            knocked.append(t)
+
+    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(), frame_hook=knock)
+    assert knocked
+    assert trace.success, trace.cause
+    assert trace.recoveries >= 1
+    assert any(s.attempts >= 2 for s in trace.steps)
+
+
+def test_instability_ends_the_trial_as_a_recorded_failure(scenes: SceneFactory) -> None:
+    def blow_up(cell: Cell, t: float) -> None:
+        if t > 1.0:
+            cell.data.qvel[0] = np.nan
+
+    scene = scenes.peg()
+    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(), frame_hook=blow_up)
+    assert not trace.success
+    assert "instability" in (trace.cause or "")
+    assert trace.sim_time_s < 2.0
+
+
+@pytest.mark.slow
+def test_a_jam_aborts_cleanly_after_the_spiral_is_exhausted(scenes: SceneFactory) -> None:
+    # The scene (and so the plan) says the square hole is aligned; the real fixture is turned 25 degrees, far
+    # beyond what wrist compliance can absorb, so the peg jams on the rim wherever the spiral goes.
+    scene = scenes.peg(Shape.SQUARE, SizeClass.L)
+    turned = []
+
+    def turn_hole(cell: Cell, t: float) -> None:
+        if not turned:
+            bid = cell.parts["hole_1"].body_id
+            cell.model.body_quat[bid] = [math.cos(math.radians(12.5)), 0.0, 0.0, math.sin(math.radians(12.5))]
+            turned.append(t)
+
+    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(max_reentries=0), frame_hook=turn_hole)
+    assert not trace.success
+    insert = next(s for s in trace.steps if s.action == "insert")
+    assert "spiral search found no opening" in (insert.cause or "")
+    assert insert.detail["spiral_radius_mm"] >= 9.9
+    assert trace.peak_force_n < 60.0
+    assert not trace.pairs[0].assembled

@@ -1,0 +1,89 @@
+"""Skills against the simulator's true state: localize, pick, insert (spiral search), release, align."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pytest
+
+from pegboard.execution.cell import build_cell
+from pegboard.execution.runtime import CellRuntime, drive
+from pegboard.execution.skills import SEATED_FRACTION, SERVO_TOLERANCE_M, Belief, Skills
+from pegboard.execution.vision import WristCamera
+from pegboard.model import Scene, Shape
+
+if TYPE_CHECKING:
+    from conftest import SceneFactory
+
+
+def _skills(scene: Scene) -> Skills:
+    cell = build_cell(scene)
+    rt = CellRuntime(cell)
+    drive(rt, rt.wait(0.3))
+    return Skills(rt, WristCamera(cell), Belief(held=scene.held_part))
+
+
+def test_localize_servos_onto_the_target(scenes: SceneFactory) -> None:
+    sk = _skills(scenes.peg())
+    result = drive(sk.runtime, sk.localize("hole_1"))
+    assert result.ok, result.cause
+    assert result.detail["error_mm"] < SERVO_TOLERANCE_M * 1000
+    assert result.detail["true_error_mm"] < 0.5
+    loc = sk.belief.localized["hole_1"]
+    assert loc.top_z_m == pytest.approx(0.030, abs=0.001)
+
+
+def test_pick_then_insert_seats_the_peg_in_the_true_state(scenes: SceneFactory) -> None:
+    sk = _skills(scenes.peg())
+    for gen in (sk.localize("hole_1"), sk.localize("peg_1"), sk.pick("peg_1")):
+        result = drive(sk.runtime, gen)
+        assert result.ok, result.cause
+    assert sk.belief.held == "peg_1" and sk.runtime.object_detected()
+    result = drive(sk.runtime, sk.insert("peg_1", "hole_1"), timeout_s=80)
+    assert result.ok, result.cause
+    assert sk.true_insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
+    assert sk.belief.held is None and not sk.runtime.object_detected()
+
+
+def test_spiral_search_finds_the_hole_after_a_3mm_localization_error(scenes: SceneFactory) -> None:
+    sk = _skills(scenes.peg())
+    for gen in (sk.localize("hole_1"), sk.localize("peg_1"), sk.pick("peg_1")):
+        assert drive(sk.runtime, gen).ok
+    sk.belief.localized["hole_1"].x_m += 0.003  # the detector was off by 3 mm
+    result = drive(sk.runtime, sk.insert("peg_1", "hole_1"), timeout_s=80)
+    assert result.ok, result.cause
+    assert result.detail["spiral_radius_mm"] > 2.0
+    assert sk.true_insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
+
+
+def test_gear_mounts_on_its_shaft(scenes: SceneFactory) -> None:
+    sk = _skills(scenes.gear())
+    for gen in (sk.localize("gear_1"), sk.pick("gear_1"), sk.localize("shaft_1")):
+        assert drive(sk.runtime, gen).ok
+    result = drive(sk.runtime, sk.insert("gear_1", "shaft_1"), timeout_s=80)
+    assert result.ok, result.cause
+
+
+def test_align_turns_by_the_minimal_symmetric_angle_then_inserts(scenes: SceneFactory) -> None:
+    sk = _skills(scenes.peg(Shape.HEXAGON, hole_yaw=40.0))
+    for gen in (sk.localize("peg_1"), sk.pick("peg_1"), sk.localize("hole_1")):
+        assert drive(sk.runtime, gen).ok
+    result = drive(sk.runtime, sk.align("hole_1"))
+    assert result.ok, result.cause
+    # 40 degrees on a hexagon is -20 degrees away from the nearest symmetric copy.
+    assert result.detail["rotation_deg"] == pytest.approx(-20.0, abs=1.5)
+    result = drive(sk.runtime, sk.insert("peg_1", "hole_1"), timeout_s=80)
+    assert result.ok, result.cause
+
+
+def test_release_places_the_part_upright_in_a_free_zone(scenes: SceneFactory) -> None:
+    sk = _skills(scenes.peg())
+    for gen in (sk.localize("peg_1"), sk.pick("peg_1")):
+        assert drive(sk.runtime, gen).ok
+    result = drive(sk.runtime, sk.release("peg_1"))
+    assert result.ok, result.cause
+    pos = sk.cell.part_pos("peg_1")
+    for other in ("hole_1",):
+        assert np.linalg.norm(pos[:2] - sk.cell.part_pos(other)[:2]) > 0.04
+    assert sk.cell.part_tilt_deg("peg_1") < 5.0
