@@ -172,7 +172,7 @@ ACTION_TABLE: dict[ActionName, ActionSchema] = {
                 Role("f", RoleSource.TARGET, frozenset({PartKind.HOLE})),
                 Role("m", RoleSource.HELD, _MOVABLE),
             ),
-            pre="holding(m) localized(f) misaligned(f)",
+            pre="holding(m) localized(f) misaligned(f) fits(m,f)",
             add="aligned(f)",
             delete="misaligned(f)",
             fail="FAIL: Alignment sequence error",

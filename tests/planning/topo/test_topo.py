@@ -186,12 +186,14 @@ def test_without_staging_pairs_interleave() -> None:
     assert switches(plain.plan) > switches(staged.plan)
 
 
-def test_initial_link_protection_fixes_the_align_while_holding_case() -> None:
-    # The oracle's local plan aligns a hole while still holding the distractor another pair releases first.
-    assert not executable("b100_i05", run("b100_i05", ABLATIONS["T0 paper-only"]).plan)
-    result = run("b100_i05")
+@pytest.mark.parametrize("scene_id", ["b100_d17", "b100_d21"])
+def test_initial_link_protection_fixes_what_the_paper_algorithm_misses(scene_id: str) -> None:
+    # Another pair's step destroys a token this pair takes from the initial state; Algorithms 4-6 alone
+    # do not order them, the initial-link protection does.
+    assert not executable(scene_id, run(scene_id, ABLATIONS["T0 paper-only"]).plan)
+    result = run(scene_id)
     assert result.protection.edges
-    assert executable("b100_i05", result.plan)
+    assert executable(scene_id, result.plan)
 
 
 def test_oracle_local_plans_plus_topo_execute_on_all_of_bench100() -> None:
