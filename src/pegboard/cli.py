@@ -24,6 +24,10 @@ from pegboard.world import ACTION_TABLE, OracleError, check_global_plan, dry_run
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__, pretty_exceptions_enable=False)
 scenes_app = typer.Typer(no_args_is_help=True, help="Benchmark suites and scenes.")
 app.add_typer(scenes_app, name="scenes")
+train_app = typer.Typer(no_args_is_help=True, help="Train the learned components (fixed seeds, reproducible).")
+app.add_typer(train_app, name="train")
+eval_app = typer.Typer(no_args_is_help=True, help="Evaluate one stage in isolation.")
+app.add_typer(eval_app, name="eval")
 
 out = Console()
 err = Console(stderr=True)
@@ -290,6 +294,56 @@ def demo(scene: Annotated[str, typer.Option(help="Scene to demo (SUITE/ID or fil
     report = check_global_plan(s, plan)
     _print_report(report)
     raise typer.Exit(0 if report.executable else EXIT_NOT_EXECUTABLE)
+
+
+@train_app.command("jstrans")
+def train_jstrans(
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Where to write (default: the shipped copy).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
+    features: Annotated[str, typer.Option(help="Feature kind: js (paper S0) or logit (A3.2).")] = "js",
+) -> None:
+    """Train JS-Trans on the train split and write weights + Table V metrics (reproduces the shipped model)."""
+    from pegboard.planning.augment.commands import train_jstrans as run_training
+
+    metrics = run_training(out_dir, seed=seed, feature_kind=features)
+    out.print_json(json.dumps({k: v for k, v in metrics.items() if k != "paper_s0"}))
+
+
+@eval_app.command("jstrans")
+def eval_jstrans(
+    model_dir: Annotated[Path | None, typer.Option("--model", help="Checkpoint directory.")] = None,
+    suite: Annotated[str, typer.Option(help="Suite whose goal pairs to evaluate on.")] = "bench100",
+    seed: Annotated[int, typer.Option(help="Perception seed.")] = 0,
+) -> None:
+    """Table V metrics of a JS-Trans checkpoint (labels from the oracle)."""
+    from pegboard.planning.augment.commands import evaluate_jstrans
+
+    out.print_json(json.dumps(evaluate_jstrans(model_dir, suite, seed)))
+
+
+@eval_app.command("topo")
+def eval_topo(
+    suite: Annotated[str, typer.Option(help="Suite to evaluate on.")] = "bench100",
+    perception_seed: Annotated[
+        int | None, typer.Option(help="Use the perceived initial state of this perception seed.")
+    ] = None,
+) -> None:
+    """Oracle local plans merged by TOPO and each A4 ablation, dry-run on the true scenes."""
+    from pegboard.planning.topo.commands import evaluate_oracle_topo
+
+    results = evaluate_oracle_topo(suite, perception_seed=perception_seed)
+    table = Table("variant", "success %", "independent", "dependent", "avg unmet", box=None)
+    for name, row in results.items():
+        table.add_row(
+            name,
+            str(row.get("success_rate")),
+            str(row.get("independent")),
+            str(row.get("dependent")),
+            str(row.get("avg_unmet")),
+        )
+    out.print(table)
 
 
 def main() -> None:
