@@ -31,14 +31,17 @@ def decompose_llm(
 ) -> LocalPlanSet:
     """D: LLM local task graphs with the sanity loop; ``llm`` names a backend/profile (default: configured)."""
     from pegboard.llm import make_llm
-    from pegboard.planning.decompose import LoopConfig, PairSelectionError, decompose
+    from pegboard.planning.decompose import LoopConfig, PairSelectionError
+    from pegboard.planning.decompose.stage import decompose_detailed
 
     backend = make_llm(llm, cache_mode=cache_mode)
     config = LoopConfig(max_rounds=max_rounds, history_window=history_window, seed=seed, record_prompts=False)
     try:
-        plans = decompose(observation, instruction, backend, config=config)
+        result = decompose_detailed(observation, instruction, backend, config=config)
     except PairSelectionError as err:
         raise PipelineError(f"pair selection: {err}") from err
+    # Name each plan's male and female so evaluation can match planner pairs to scene pairs by parts.
+    plans = [p.plan.model_copy(update={"male": p.pair.male, "female": p.pair.female}) for p in result.pairs]
     return LocalPlanSet(scene_id=observation.scene_id, stage="D", plans=plans)
 
 
