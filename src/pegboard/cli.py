@@ -7,6 +7,7 @@ Errors are one line naming the file, field and problem; ``--debug`` shows the tr
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -294,6 +295,64 @@ def demo(scene: Annotated[str, typer.Option(help="Scene to demo (SUITE/ID or fil
     report = check_global_plan(s, plan)
     _print_report(report)
     raise typer.Exit(0 if report.executable else EXIT_NOT_EXECUTABLE)
+
+
+def _stage_cache_dir() -> Path:
+    base = os.environ.get("PEGBOARD_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "pegboard"
+    )
+    return Path(base) / "stages"
+
+
+@app.command()
+def plan(
+    scene: Annotated[str, typer.Argument(help="Scene file, SUITE/ID or a scene id.")],
+    task: Annotated[str | None, typer.Option("--task", help="Instruction (default: the scene's task).")] = None,
+    llm: Annotated[str | None, typer.Option("--llm", help="LLM backend or profile name (default: configured).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the GlobalPlan as JSON.")] = False,
+    run_dir: Annotated[Path | None, typer.Option(help="Write stage artifacts here (default runs/SCENE).")] = None,
+    cache_dir: Annotated[Path | None, typer.Option(help="Stage cache for replay (default: user cache).")] = None,
+    perception_seed: Annotated[int, typer.Option(help="Seed of the perception stand-in.")] = 0,
+) -> None:
+    """Plan a scene with C0: perception -> LLM local graphs -> JS-Trans -> TOPO, then dry-run on the truth.
+
+    Exit 0 when the plan is executable, 1 when not. Every stage output is cached: rerunning replays it.
+    """
+    from pegboard.evaluation.cache import StageCache
+    from pegboard.evaluation.pipeline import Pipeline, PipelineError
+    from pegboard.evaluation.stages import c0_config, default_registry
+    from pegboard.llm import LLMError
+
+    s = _find_scene(scene)
+    config = c0_config(llm=llm, perception_seed=perception_seed)
+    pipeline = Pipeline(config, default_registry(), StageCache(cache_dir or _stage_cache_dir()))
+    target = run_dir or Path("runs") / s.id
+    try:
+        result = pipeline.run(s, instruction=task, run_dir=target)
+    except (PipelineError, LLMError) as e:
+        raise InputError(str(e)) from None
+    if as_json:
+        if result.global_plan is None:
+            raise InputError(f"no global plan: {result.error}")
+        out.print_json(result.global_plan.model_dump_json())
+    else:
+        replayed = ", ".join(k for k, v in result.replayed.items() if v) or "none"
+        out.print(f"[bold]{s.id}[/]: [italic]{task or s.task.instruction}[/] (stages replayed from cache: {replayed})")
+        for local, aug in zip(result.local_plans.plans, result.augmented.plans, strict=True):
+            attempts = len(local.attempts)
+            steps = " -> ".join(n.describe() for n in local.topological_order())
+            out.print(f"  [bold]{local.pair_id}[/] ({local.source.value}, {attempts} attempt(s)): {steps}")
+            added = [n.describe() for n in aug.nodes if n.id in aug.supportive_added]
+            if added:
+                out.print(f"      + supportive: {', '.join(added)}")
+        if result.global_plan is not None:
+            _print_plan(result.global_plan)
+        else:
+            out.print(f"[red]no global plan[/]: {result.error}")
+        if result.report is not None:
+            _print_report(result.report)
+        out.print(f"stage artifacts in {target}")
+    raise typer.Exit(0 if result.report is not None and result.report.executable else EXIT_NOT_EXECUTABLE)
 
 
 @train_app.command("jstrans")
