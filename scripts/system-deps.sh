@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Ensure the Debian packages pegboard needs at run time (Mesa EGL for offscreen MuJoCo rendering).
+# Ensure the Debian packages pegboard needs at run time: Mesa EGL for offscreen MuJoCo rendering and
+# Graphviz for `pegboard bt --png`.
 # Installs only what is missing; a machine without apt just gets a warning.
 set -u
 missing=""
-for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri; do
+for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri graphviz; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing="$missing $pkg"
 done
 if [ -z "$missing" ]; then exit 0; fi

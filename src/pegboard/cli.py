@@ -45,11 +45,22 @@ def _root(
     ctx.obj = {"debug": debug}
 
 
+def _load_scene(path: Path) -> Scene:
+    """Load a Scene file; a suite file given by mistake gets an error that says so."""
+    try:
+        head = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        head = None  # load_model reports these with file, line and column
+    if isinstance(head, dict) and "scenes" in head and "parts" not in head:
+        raise InputError(f"{path}: this is a suite file, not a scene; use 'pegboard scenes export' to split it")
+    return load_model(path, Scene)
+
+
 def _find_scene(ref: str) -> Scene:
     """A scene from a JSON file path, or ``SUITE/ID`` / a bare scene id looked up in the committed suites."""
     path = Path(ref)
     if path.suffix == ".json" or path.exists():
-        return load_model(path, Scene)
+        return _load_scene(path)
     suite_name, _, scene_id = ref.rpartition("/")
     names = [suite_name] if suite_name else list(SUITES)
     for name in names:
@@ -179,7 +190,7 @@ def check(
     as_json: Annotated[bool, typer.Option("--json", help="Print the CheckReport as JSON.")] = False,
 ) -> None:
     """Dry-run a plan on the scene's true state. Exit 0 when executable, 1 when not."""
-    scene = load_model(scene_file, Scene)
+    scene = _load_scene(scene_file)
     steps, gids = _load_plan(plan_file, scene)
     report = dry_run(scene, steps, gids=gids)
     if as_json:
@@ -196,7 +207,7 @@ def oracle(
     output: Annotated[Path | None, typer.Option("--out", "-o", help="Also write the GlobalPlan here.")] = None,
 ) -> None:
     """Print the oracle's minimal global plan for a scene."""
-    scene = load_model(scene_file, Scene)
+    scene = _load_scene(scene_file)
     try:
         plan = global_plan(scene)
     except OracleError as e:
@@ -353,6 +364,36 @@ def plan(
             _print_report(result.report)
         out.print(f"stage artifacts in {target}")
     raise typer.Exit(0 if result.report is not None and result.report.executable else EXIT_NOT_EXECUTABLE)
+
+
+@app.command()
+def execute(
+    scene_file: Annotated[Path, typer.Argument(help="Scene JSON file.")],
+    plan_file: Annotated[Path, typer.Argument(help="GlobalPlan JSON file.")],
+    video: Annotated[Path | None, typer.Option(help="Record an mp4 (cell and wrist cameras).")] = None,
+    trace: Annotated[Path | None, typer.Option(help="Write the tick-by-tick trace and F/T stream (JSON).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of sensor noise.")] = 0,
+) -> None:
+    """Execute a global plan as a behaviour tree of force-aware skills in the simulated UR3 cell.
+
+    Exit 0 when every goal pair ends assembled in the simulator's true state, 1 when not.
+    """
+    from pegboard.execution.commands import execute as run_execute
+
+    result = run_execute(scene_file, plan_file, video=video, trace=trace, seed=seed)
+    raise typer.Exit(0 if result.success else EXIT_NOT_EXECUTABLE)
+
+
+@app.command("bt")
+def bt_command(
+    plan_file: Annotated[Path, typer.Argument(help="GlobalPlan JSON file.")],
+    dot: Annotated[Path | None, typer.Option(help="Also write the tree as Graphviz dot.")] = None,
+    png: Annotated[Path | None, typer.Option(help="Also render a PNG (needs Graphviz).")] = None,
+) -> None:
+    """Render the behaviour tree compiled from a global plan."""
+    from pegboard.execution.commands import bt as render_bt
+
+    render_bt(plan_file, dot=dot, png=png)
 
 
 @train_app.command("jstrans")

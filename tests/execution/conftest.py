@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from pegboard.model import Pair, PairType, Part, PartKind, Pose, Scene, Shape, SizeClass, Task, TaskMode
-from pegboard.scenes.catalogue import CATALOGUE
+from pegboard.scenes.catalogue import CATALOGUE, SHAFT_COLLAR_MM
 
 MALE_XY = (0.26, -0.12)
 FEMALE_XY = (0.26, 0.10)
@@ -51,6 +51,17 @@ def gear_scene(size: SizeClass = SizeClass.M) -> Scene:
                  task=Task(instruction="assemble everything", mode=TaskMode.MACRO, selected_pairs=["p1"]))
 
 
+def gear_on_gear_scene() -> Scene:
+    """A spur gear that goes onto the stub of a hub gear pre-mounted on its shaft."""
+    shaft = part("shaft_1", "shaft_M", *FEMALE_XY)
+    hub = part("gear_2", "gear_hub_M", *FEMALE_XY, mounted_on="shaft_1")
+    hub = hub.model_copy(update={"pose": hub.pose.model_copy(update={"z_m": SHAFT_COLLAR_MM / 1000})})
+    male = part("gear_1", "gear_spur_S", *MALE_XY)
+    return Scene(id="t_gog", parts=[shaft, hub, male, gripper()],
+                 pairs=[Pair(id="p1", type=PairType.GEAR_ON_GEAR, male="gear_1", female="gear_2")],
+                 task=Task(instruction="assemble everything", mode=TaskMode.MACRO, selected_pairs=["p1"]))
+
+
 class SceneFactory:
     """Test scene builders, handed to tests by the ``scenes`` fixture."""
 
@@ -58,6 +69,7 @@ class SceneFactory:
     gripper = staticmethod(gripper)
     peg = staticmethod(peg_scene)
     gear = staticmethod(gear_scene)
+    gear_on_gear = staticmethod(gear_on_gear_scene)
 
 
 @pytest.fixture

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -99,6 +100,14 @@ JAM_YAW_DEG = 1.9
 clearance only passes below about 1.3 degrees, so it lands on the rim."""
 
 
+@pytest.mark.slow
+def test_gear_goes_onto_a_premounted_hub_gear(scenes: SceneFactory) -> None:
+    scene = scenes.gear_on_gear()
+    trace = execute_plan(scene, global_plan(scene), ExecuteOptions())
+    assert trace.success, trace.cause
+    assert trace.pairs[0].seated_fraction > 0.9
+
+
 def test_ft_overload_stops_the_skill_and_recovers(scenes: SceneFactory) -> None:
     scene = scenes.peg(Shape.SQUARE, SizeClass.L, hole_yaw=JAM_YAW_DEG)
     trace = execute_plan(scene, global_plan(scene), ExecuteOptions(safety_force_n=8.0, max_reentries=1))
@@ -134,7 +143,10 @@ def test_knocked_out_part_is_caught_by_the_drop_guard_and_repicked(scenes: Scene
     assert any(s.attempts >= 2 for s in trace.steps)
 
 
-def test_instability_ends_the_trial_as_a_recorded_failure(scenes: SceneFactory) -> None:
+def test_instability_ends_the_trial_as_a_recorded_failure(scenes: SceneFactory, tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its instability warning to ./MUJOCO_LOG.TXT
+
     def blow_up(cell: Cell, t: float) -> None:
         if t > 1.0:
             cell.data.qvel[0] = np.nan

@@ -43,7 +43,7 @@ logger = logging.getLogger(__name__)
 MAX_REENTRIES = 2
 """How many times a failed step is re-entered after recovery."""
 STEP_TIMEOUT_S: dict[ActionName, float] = {
-    ActionName.LOCALIZE: 20.0,
+    ActionName.LOCALIZE: 45.0,
     ActionName.PICK: 45.0,
     ActionName.INSERT: 80.0,
     ActionName.RELEASE: 30.0,

@@ -117,10 +117,14 @@ def print_trace(result: ExecutionTrace, console: Console) -> None:
 
 
 def execute(scene_file: Path, plan_file: Path, video: Path | None = None, trace: Path | None = None,
-            seed: int = 0) -> None:
-    """Execute PLAN_FILE in the simulated cell built from SCENE_FILE; print the tree, outcomes and verdict."""
+            seed: int = 0) -> ExecutionTrace:
+    """Execute PLAN_FILE in the simulated cell built from SCENE_FILE; print the tree, outcomes and verdict.
+
+    Returns the trace (typer ignores it; a caller can map ``trace.success`` to the exit status).
+    """
     result = run_execute(scene_file, plan_file, seed=seed, video=video, trace=trace)
     print_trace(result, Console())
+    return result
 
 
 def bt(plan_file: Path, dot: Path | None = None, png: Path | None = None) -> None:

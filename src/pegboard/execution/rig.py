@@ -26,6 +26,8 @@ RIG_XY_STIFFNESS_N_M = 20000.0
 """Lateral servo stiffness of the hand: stiff, so a rim contact cannot be pushed sideways into the hole."""
 RIG_XY_DAMPING_NS_M = 200.0
 RIG_Z_DAMPING_NS_M = 1000.0
+"""Viscous damping on the hand's z slide: a 10 N push then approaches at 10 mm/s, the insert skill's approach
+speed. (An unthrottled push reaches ~0.15 m/s and its impact pushes a 0.35 mm offset peg past the rim.)"""
 HAND_MASS_KG = 0.5
 START_GAP_M = 0.002
 """Initial clearance between the male's bottom face and the female's top."""

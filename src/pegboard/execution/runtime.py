@@ -181,7 +181,9 @@ class CellRuntime:
             sample.force_norm > self.safety_force_n
             or math.sqrt(sum(x * x for x in sample.torque)) > self.safety_torque_nm
         ):
-            self.overload = f"F/T limit exceeded: |F|={sample.force_norm:.1f} N at t={d.time:.2f} s"
+            torque = math.sqrt(sum(x * x for x in sample.torque))
+            self.overload = (f"F/T limit exceeded: |F|={sample.force_norm:.1f} N, |T|={torque:.2f} N m "
+                             f"at t={d.time:.2f} s")
             self.segment = None
             self.controller.hold_current(d)
             logger.info(self.overload)

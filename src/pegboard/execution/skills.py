@@ -73,6 +73,8 @@ PLACE_GAP_M = 0.03
 """Free gap around a placed part, so open fingers can later descend around it and its neighbours."""
 PLACE_RING_M = (0.2, 0.38)
 PLACE_HALF_ANGLE_DEG = 60.0
+RELEASE_REST_Z_M = 0.005
+"""A released upright part's bottom must end this close to the table."""
 # align
 ALIGN_TOLERANCE_DEG = 2.0
 
@@ -119,6 +121,8 @@ class Localized:
     y_m: float
     top_z_m: float
     yaw_deg: float
+    t_s: float = 0.0
+    """Simulated time of the measurement."""
 
 
 @dataclass
@@ -133,6 +137,8 @@ class Belief:
     """Held part's yaw minus the TCP's yaw."""
     insert_yaw_deg: dict[str, float] = field(default_factory=dict)
     """Per female: the yaw the held part must have to go in (set by align; default 0, the nominal pose)."""
+    last_disturbance_s: float = -1.0
+    """Simulated time the robot last put a part down (release, insert): poses measured before may be stale."""
 
 
 @dataclass
@@ -212,7 +218,7 @@ class Skills:
             if cause:
                 return failure(cause)
         assert det is not None
-        self.belief.localized[part_id] = Localized(det.x_m, det.y_m, det.top_z_m, det.yaw_deg)
+        self.belief.localized[part_id] = Localized(det.x_m, det.y_m, det.top_z_m, det.yaw_deg, self.cell.time)
         self.belief.last_seen[part_id] = (det.x_m, det.y_m)
         true = self.cell.part_pos(part_id)
         return success(error_mm=err * 1000, true_error_mm=math.hypot(true[0] - det.x_m, true[1] - det.y_m) * 1000)
@@ -275,6 +281,12 @@ class Skills:
         loc = self.belief.localized.get(part_id)
         if loc is None:
             return failure(f"pick: {part_id} is not localized")
+        if loc.t_s < self.belief.last_disturbance_s:
+            # Self-check: the pose predates a part being put down nearby (e.g. the blocker that hid it).
+            refresh = yield from self.localize(part_id)
+            if not refresh.ok:
+                return refresh
+            loc = self.belief.localized[part_id]
         h = self._handle(part_id)
         bottom = loc.top_z_m - h.geometry.height_m
         grasp_z = bottom + h.geometry.grasp_height_m
@@ -373,6 +385,7 @@ class Skills:
         self.runtime.grip(close=False)
         yield from self.runtime.wait(0.4)
         self.belief.held = None
+        self.belief.last_disturbance_s = self.cell.time
         here = self.cell.tcp_pos()
         cause = yield from self._move((here[0], here[1], SAFE_Z_M), self._current_yaw(), guard=False)
         depth = self.true_insert_fraction(male_id, female_id)
@@ -473,6 +486,9 @@ class Skills:
                     rt.set_stiffness(COMPLIANT_STIFFNESS)
                     return True, r
                 logger.info("spiral: false capture at r=%.1f mm, resuming", r * 1000)
+                # The male tipped over an edge or wedged: measure the next drop from where it now rests.
+                contact_z = float(self.cell.tcp_pos()[2])
+                z_cmd = contact_z - PUSH_FORCE_N / kz
         rt.set_stiffness(COMPLIANT_STIFFNESS)
         return False, r
 
@@ -533,14 +549,17 @@ class Skills:
         self.runtime.grip(close=False)
         yield from self.runtime.wait(0.4)
         self.belief.held = None
+        self.belief.last_disturbance_s = self.cell.time
         self.belief.last_seen[part_id] = (x, y)
         cause = yield from self._move((x, y, SAFE_Z_M), yaw, guard=False)
         if cause:
             return failure(cause)
         p = self.cell.part_pos(part_id)
-        if p[2] > 0.005 or self.cell.part_tilt_deg(part_id) > 10.0:
-            return failure(f"release: {part_id} did not come to rest upright on the table")
-        return success(x_m=x, y_m=y)
+        # A blocker that had fallen over is put down lying; what matters is that it rests on the table.
+        lying_centre = h.geometry.grasp_width_m * 0.75
+        if p[2] > max(RELEASE_REST_Z_M, lying_centre) or self.runtime.object_detected():
+            return failure(f"release: {part_id} did not come to rest on the table")
+        return success(x_m=x, y_m=y, tilt_deg=self.cell.part_tilt_deg(part_id))
 
     # ------------------------------------------------------------------ remove
     def remove(self, target_id: str, blocker_id: str) -> SkillGen:

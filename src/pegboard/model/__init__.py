@@ -34,6 +34,7 @@ from pegboard.model.plan import (
     UnmetPrecondition,
     WorldState,
 )
+from pegboard.model.trace import ExecutionTrace
 from pegboard.model.scene import (
     Dependency,
     Pair,
@@ -59,6 +60,7 @@ ARTIFACTS: dict[str, type[BaseModel]] = {
     "local-plan-set": LocalPlanSet,
     "global-plan": GlobalPlan,
     "check-report": CheckReport,
+    "execution-trace": ExecutionTrace,
 }
 """Name -> model for every artifact that can be exported as JSON Schema."""
 
@@ -76,6 +78,7 @@ __all__ = [
     "ComponentState",
     "Dependency",
     "EndEffector",
+    "ExecutionTrace",
     "GlobalPlan",
     "GlobalStep",
     "GoalStatus",
