@@ -34,7 +34,6 @@ from pegboard.model.plan import (
     UnmetPrecondition,
     WorldState,
 )
-from pegboard.model.trace import ExecutionTrace
 from pegboard.model.scene import (
     Dependency,
     Pair,
@@ -50,6 +49,7 @@ from pegboard.model.scene import (
     TaskMode,
     Variant,
 )
+from pegboard.model.trace import ExecutionTrace
 
 ARTIFACTS: dict[str, type[BaseModel]] = {
     "scene": Scene,
