@@ -3,20 +3,30 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from pegboard.model import Scene, Suite
+from pegboard.model import GlobalPlan, Scene, Suite
 from pegboard.world import global_plan
 
 
-def run(*args: str | Path) -> subprocess.CompletedProcess[str]:
+def run(*args: str | Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "pegboard.cli", *map(str, args)], capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "pegboard.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, **(env or {})},
     )
+
+
+def replay_env(tmp_path: Path) -> dict[str, str]:
+    """LLM responses only from the committed cache: a miss is an error, the model is never loaded."""
+    return {"PEGBOARD_LLM_CACHE_MODE": "replay", "PEGBOARD_LLM_CACHE_DIR": str(tmp_path / "llm")}
 
 
 @pytest.fixture()
@@ -154,7 +164,19 @@ def test_schema_command() -> None:
     _assert_bad_input(run("schema", "nope"), "unknown schema 'nope'")
 
 
-def test_demo_runs() -> None:
-    res = run("demo")
+def test_demo_plans_with_the_committed_llm_cache(tmp_path: Path) -> None:
+    res = run("demo", "--no-execute", "--cache-dir", tmp_path / "stages", env=replay_env(tmp_path))
     assert res.returncode == 0, res.stderr
-    assert "EXECUTABLE" in res.stdout
+    assert "EXECUTABLE" in res.stdout and "oracle minimal plan" in res.stdout
+
+
+def test_plan_replays_every_stage_on_the_second_run(tmp_path: Path) -> None:
+    args = ("plan", "bench100/b100_d06", "--cache-dir", tmp_path / "stages", "--run-dir", tmp_path / "run")
+    first = run(*args, env=replay_env(tmp_path))
+    assert first.returncode == 0, first.stderr
+    assert "EXECUTABLE" in first.stdout and "supportive" in first.stdout
+    assert "replayed from cache: none" in " ".join(first.stdout.split())
+    second = run(*args, "--json", env=replay_env(tmp_path))
+    plan = GlobalPlan.model_validate_json(second.stdout)
+    assert plan.planner == "topo" and plan.scene_id == "b100_d06"
+    assert {p.name for p in (tmp_path / "run").iterdir()} >= {"observation.json", "global_plan.json", "check.json"}

@@ -20,7 +20,7 @@ from rich.table import Table
 from pegboard.io import InputError, atomic_write_text, describe_validation_error, load_model
 from pegboard.model import ARTIFACTS, CheckReport, GlobalPlan, LocalPlan, PlanStep, Scene, Suite
 from pegboard.scenes import SUITES, generate_suite, load_suite, suite_json, suite_path, suite_stats
-from pegboard.world import ACTION_TABLE, OracleError, check_global_plan, dry_run, global_plan, unknown_references
+from pegboard.world import ACTION_TABLE, OracleError, dry_run, global_plan, unknown_references
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__, pretty_exceptions_enable=False)
 scenes_app = typer.Typer(no_args_is_help=True, help="Benchmark suites and scenes.")
@@ -295,17 +295,55 @@ def _suite(name: str) -> Suite:
 
 
 @app.command()
-def demo(scene: Annotated[str, typer.Option(help="Scene to demo (SUITE/ID or file).")] = "bench100/b100_d01") -> None:
-    """Show a benchmark scene, plan it with the oracle and check the plan with the dry run."""
+def demo(
+    scene: Annotated[str, typer.Option(help="Scene to demo (SUITE/ID or file).")] = "bench100/b100_d06",
+    execute_plan: Annotated[bool, typer.Option("--execute/--no-execute", help="Run the plan in MuJoCo.")] = True,
+    cache_dir: Annotated[Path | None, typer.Option(help="Stage cache (default: a fresh temporary one).")] = None,
+) -> None:
+    """The whole loop on one scene: show it, plan it with C0 (perception stand-in -> embedded LLM -> JS-Trans ->
+    TOPO), check the plan against the truth and the oracle, and execute it in the simulated cell.
+
+    LLM responses for the benchmark scenes ship in the response cache, so the embedded model only runs on a
+    cache miss. The exit code is 0 when the demo ran; the verdicts are printed.
+    """
+    import tempfile
+
+    from pegboard.evaluation.cache import StageCache
+    from pegboard.evaluation.pipeline import Pipeline
+    from pegboard.evaluation.stages import c0_config, default_registry
+
     s = _find_scene(scene)
     _print_scene(s)
-    plan = global_plan(s)
     out.print()
-    _print_plan(plan)
+    stage_cache = StageCache(cache_dir or Path(tempfile.mkdtemp(prefix="pegboard-demo-")))
+    run_dir = Path(tempfile.mkdtemp(prefix=f"pegboard-demo-{s.id}-"))
+    result = Pipeline(c0_config(), default_registry(), stage_cache).run(s, run_dir=run_dir)
+    for local, aug in zip(result.local_plans.plans, result.augmented.plans, strict=True):
+        steps = " -> ".join(n.describe() for n in local.topological_order())
+        out.print(f"D  {local.pair_id} ({local.source.value}, {len(local.attempts)} LLM attempt(s)): {steps}")
+        for attempt in local.attempts:
+            for line in (*attempt.fail, *attempt.guide):
+                out.print(f"     attempt {attempt.index}: {line}", highlight=False)
+        added = [n.describe() for n in aug.nodes if n.id in aug.supportive_added]
+        if added:
+            out.print(f"S    + supportive: {', '.join(added)}")
+    if result.global_plan is None or result.report is None:
+        out.print(f"[red]T  no global plan[/]: {result.error}")
+        return
     out.print()
-    report = check_global_plan(s, plan)
-    _print_report(report)
-    raise typer.Exit(0 if report.executable else EXIT_NOT_EXECUTABLE)
+    _print_plan(result.global_plan)
+    _print_report(result.report)
+    oracle_steps = len(global_plan(s).steps)
+    out.print(f"oracle minimal plan: {oracle_steps} steps; C0 plan: {len(result.global_plan.steps)} steps")
+    if execute_plan and result.report.executable:
+        from pegboard.execution.commands import execute as run_execute
+
+        scene_file, plan_file = run_dir / "scene.json", run_dir / "global_plan.json"
+        atomic_write_text(scene_file, s.model_dump_json(indent=2) + "\n")
+        out.print()
+        out.print("X  executing in the simulated UR3 cell (MuJoCo) ...")
+        run_execute(scene_file, plan_file)
+    out.print(f"stage artifacts in {run_dir}")
 
 
 def _stage_cache_dir() -> Path:

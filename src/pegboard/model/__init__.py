@@ -8,6 +8,7 @@ from __future__ import annotations
 from pydantic import BaseModel
 
 from pegboard.model.common import SCHEMA_VERSION, Artifact, Pose, StrictModel
+from pegboard.model.decompose import DecomposeResult, LLMCall, PairDecomposition
 from pegboard.model.observation import (
     SEMANTIC_GROUPS,
     Category,
@@ -61,6 +62,7 @@ ARTIFACTS: dict[str, type[BaseModel]] = {
     "global-plan": GlobalPlan,
     "check-report": CheckReport,
     "execution-trace": ExecutionTrace,
+    "decompose-result": DecomposeResult,
 }
 """Name -> model for every artifact that can be exported as JSON Schema."""
 
@@ -77,16 +79,19 @@ __all__ = [
     "CheckReport",
     "ComponentState",
     "Dependency",
+    "DecomposeResult",
     "EndEffector",
     "ExecutionTrace",
     "GlobalPlan",
     "GlobalStep",
     "GoalStatus",
     "Instance",
+    "LLMCall",
     "LocalPlan",
     "LocalPlanSet",
     "Observation",
     "Pair",
+    "PairDecomposition",
     "PairType",
     "Part",
     "PartKind",
