@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -31,6 +32,7 @@ from pegboard.evaluation.metrics import pair_metrics, scene_metrics, selection_m
 from pegboard.evaluation.pipeline import Pipeline
 from pegboard.evaluation.stages import c0_config, default_registry
 from pegboard.io import atomic_write_text
+from pegboard.llm import CacheMissError
 from pegboard.model import CheckReport, GlobalPlan
 from pegboard.scenes import load_suite
 
@@ -61,7 +63,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--perception-seed", type=int, default=0)
     parser.add_argument("--cache-dir", type=Path, default=None, help="stage cache (default: a fresh temp dir)")
     parser.add_argument("--name", default="c0", help="name of this configuration in the results files")
+    parser.add_argument(
+        "--replay", action="store_true",
+        help="LLM responses only from the response cache; scenes with a cache miss are skipped and counted",
+    )
     args = parser.parse_args(argv)
+    if args.replay:
+        os.environ["PEGBOARD_LLM_CACHE_MODE"] = "replay"
 
     console = Console()
     scenes = load_suite(args.suite).scenes[: args.limit]
@@ -75,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     calls_per_pair: list[int] = []
     tokens_per_pair: list[int] = []
     errors: dict[str, str] = {}
+    skipped: list[str] = []
     progress = Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console
     )
@@ -83,7 +92,12 @@ def main(argv: list[str] | None = None) -> int:
         task = progress.add_task("planning", total=len(scenes))
         for scene in scenes:
             progress.update(task, description=f"planning {scene.id}")
-            result = pipeline.run(scene)
+            try:
+                result = pipeline.run(scene)
+            except CacheMissError:
+                skipped.append(scene.id)
+                progress.advance(task)
+                continue
             plan = result.global_plan or GlobalPlan(scene_id=scene.id, planner="failed", steps=[])
             report = result.report or CheckReport(
                 scene_id=scene.id, step_count=0, unmet=[], goals=[], errors=[result.error or "no plan"],
@@ -134,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     report_json = {
         "suite": args.suite,
-        "scenes": len(scenes),
+        "scenes": len(scenes) - len(skipped),
         "config": {s: config.choice(s).key_config() for s in ("P", "D", "S", "T")},
         "table2": t2,
         "table2_paper_c0": PAPER_C0_TABLE2,
@@ -143,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         "pair_selection": selection,
         "cost": cost,
         "errors": errors,
+        "skipped_not_in_llm_cache": skipped,
         "stage_cache": str(cache_root),
     }
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
