@@ -7,7 +7,6 @@ Errors are one line naming the file, field and problem; ``--debug`` shows the tr
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -17,7 +16,7 @@ from pydantic import TypeAdapter, ValidationError
 from rich.console import Console
 from rich.table import Table
 
-from pegboard.io import InputError, atomic_write_text, describe_validation_error, load_model
+from pegboard.io import InputError, atomic_write_text, describe_validation_error, load_model, user_cache_dir
 from pegboard.model import ARTIFACTS, CheckReport, GlobalPlan, LocalPlan, PlanStep, Scene, Suite
 from pegboard.scenes import SUITES, generate_suite, load_suite, suite_json, suite_path, suite_stats
 from pegboard.world import ACTION_TABLE, OracleError, dry_run, global_plan, unknown_references
@@ -347,10 +346,7 @@ def demo(
 
 
 def _stage_cache_dir() -> Path:
-    base = os.environ.get("PEGBOARD_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "pegboard"
-    )
-    return Path(base) / "stages"
+    return user_cache_dir() / "stages"
 
 
 @app.command()

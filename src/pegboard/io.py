@@ -18,6 +18,18 @@ from pydantic import BaseModel, ValidationError
 M = TypeVar("M", bound=BaseModel)
 
 
+CACHE_DIR_ENV = "PEGBOARD_CACHE_DIR"
+"""Overrides pegboard's per-user cache directory (default: ``$XDG_CACHE_HOME/pegboard`` or ``~/.cache/pegboard``)."""
+
+
+def user_cache_dir() -> Path:
+    """pegboard's per-user cache directory (assembled models, LLM responses, stage outputs)."""
+    if os.environ.get(CACHE_DIR_ENV):
+        return Path(os.environ[CACHE_DIR_ENV]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base).expanduser() / "pegboard"
+
+
 class InputError(ValueError):
     """Bad user input: a malformed or schema-violating file, or a plan inconsistent with its scene."""
 

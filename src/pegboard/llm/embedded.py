@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pegboard.io import user_cache_dir
 from pegboard.llm.base import DEFAULT_MAX_TOKENS, DEFAULT_TEMPERATURE, Completion, LLMError, LLMUnavailableError
 
 logger = logging.getLogger(__name__)
@@ -26,16 +27,6 @@ DEFAULT_CONTEXT_TOKENS = 2048
 DEFAULT_THREADS = 2
 DEFAULT_SEED = 0
 """Sampling seed when a caller passes none, so temperature > 0 is still reproducible."""
-CACHE_DIR_ENV = "PEGBOARD_CACHE_DIR"
-"""Overrides where assembled model files live (default: ``$XDG_CACHE_HOME/pegboard`` or ``~/.cache/pegboard``)."""
-
-
-def user_cache_dir() -> Path:
-    """pegboard's per-user cache directory (models, user-level LLM response cache)."""
-    if os.environ.get(CACHE_DIR_ENV):
-        return Path(os.environ[CACHE_DIR_ENV]).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base).expanduser() / "pegboard"
 
 
 def ensure_gemma_gguf(target_dir: Path | None = None) -> Path:

@@ -34,9 +34,9 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from pegboard.io import user_cache_dir
 from pegboard.llm.base import LLMBackend
 from pegboard.llm.cache import CachedBackend, CacheMode, ResponseCache, packaged_cache_dir
-from pegboard.llm.embedded import user_cache_dir
 
 DEFAULT_BACKEND = "embedded"
 ENV_NAME = "PEGBOARD_LLM"

@@ -81,6 +81,35 @@ def _check_dag(node_ids: list[str], edges: list[tuple[str, str]], where: str) ->
                 path.pop()
 
 
+def topological_steps(steps: list[PlanStep], edges: list[tuple[str, str]]) -> list[PlanStep]:
+    """Steps in a topological order of ``edges`` (the given order when there are none); ties keep step order.
+
+    Raises ``ValueError`` when the edges form a cycle (LLM output can; a validated LocalPlan cannot).
+    """
+    if not edges:
+        return list(steps)
+    position = {s.id: i for i, s in enumerate(steps)}
+    indegree = {s.id: 0 for s in steps}
+    succ: dict[str, list[str]] = {s.id: [] for s in steps}
+    for a, b in edges:
+        succ[a].append(b)
+        indegree[b] += 1
+    ready = sorted((n for n, d in indegree.items() if d == 0), key=position.__getitem__)
+    out: list[str] = []
+    while ready:
+        node = ready.pop(0)
+        out.append(node)
+        for nxt in succ[node]:
+            indegree[nxt] -= 1
+            if indegree[nxt] == 0:
+                ready.append(nxt)
+                ready.sort(key=position.__getitem__)
+    if len(out) != len(steps):
+        raise ValueError("step graph has a cycle")
+    by_id = {s.id: s for s in steps}
+    return [by_id[n] for n in out]
+
+
 class Attempt(StrictModel):
     """One round of the LLM sanity loop (Algorithm 2)."""
 
@@ -130,26 +159,8 @@ class LocalPlan(Artifact):
         return [(a.id, b.id) for a, b in zip(self.nodes, self.nodes[1:], strict=False)]
 
     def topological_order(self) -> list[PlanStep]:
-        """Nodes in a topological order of :meth:`chain_edges`, keeping node order among ready nodes."""
-        edges = self.chain_edges()
-        indeg = {n.id: 0 for n in self.nodes}
-        succ: dict[str, list[str]] = {n.id: [] for n in self.nodes}
-        for src, dst in edges:
-            indeg[dst] += 1
-            succ[src].append(dst)
-        by_id = {n.id: n for n in self.nodes}
-        position = {n.id: i for i, n in enumerate(self.nodes)}
-        ready = sorted((nid for nid, d in indeg.items() if d == 0), key=position.__getitem__)
-        order: list[PlanStep] = []
-        while ready:
-            nid = ready.pop(0)
-            order.append(by_id[nid])
-            for dst in succ[nid]:
-                indeg[dst] -= 1
-                if indeg[dst] == 0:
-                    ready.append(dst)
-                    ready.sort(key=position.__getitem__)
-        return order
+        """Nodes in a topological order of the edges (the chain when none), keeping node order on ties."""
+        return topological_steps(self.nodes, self.edges)
 
 
 class LocalPlanSet(Artifact):

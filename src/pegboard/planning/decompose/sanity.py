@@ -30,6 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from pegboard.model import BASIC_ACTIONS, SUPPORTIVE_ACTIONS, ActionName, Pair, PartKind, PlanStep
+from pegboard.model.plan import topological_steps
 from pegboard.world import ACTION_TABLE, GroundingError, State, Token, ground, simulate, tok
 from pegboard.world.actions import held_part
 
@@ -204,28 +205,7 @@ def _independent(removes: Sequence[PlanStep]) -> bool:
 
 def topological_order(steps: Sequence[PlanStep], edges: Sequence[tuple[str, str]]) -> list[PlanStep]:
     """Steps in a topological order of ``edges`` (the chain order when there are none); ties keep step order."""
-    if not edges:
-        return list(steps)
-    position = {s.id: i for i, s in enumerate(steps)}
-    indegree = {s.id: 0 for s in steps}
-    succ: dict[str, list[str]] = {s.id: [] for s in steps}
-    for a, b in edges:
-        succ[a].append(b)
-        indegree[b] += 1
-    ready = sorted((n for n, d in indegree.items() if d == 0), key=position.__getitem__)
-    out: list[str] = []
-    while ready:
-        node = ready.pop(0)
-        out.append(node)
-        for nxt in succ[node]:
-            indegree[nxt] -= 1
-            if indegree[nxt] == 0:
-                ready.append(nxt)
-                ready.sort(key=position.__getitem__)
-    if len(out) != len(steps):
-        raise ValueError("step graph has a cycle")
-    by_id = {s.id: s for s in steps}
-    return [by_id[n] for n in out]
+    return topological_steps(list(steps), list(edges))
 
 
 def is_deferred(token_text: str, start: State, deleted: set[Token]) -> bool:
