@@ -4,6 +4,8 @@ Usage::
 
     python benchmarks/bench_execution.py rtf
     python benchmarks/bench_execution.py trials --per-subgroup 2 --out trials.json
+    python benchmarks/bench_execution.py trials --run-dir runs/trials --shard 0/2 &   # two workers share
+    python benchmarks/bench_execution.py trials --run-dir runs/trials --shard 1/2     # the suite, resumably
     python benchmarks/bench_execution.py spiral --clearances 0.5 1 2 --errors 0 2 4 6 8 --repeats 1
 
 Everything runs on simulated time; wall times depend on the machine's load (report the core count with them).
@@ -110,6 +112,9 @@ def main() -> None:
     r.add_argument("--seconds", type=float, default=6.0)
     t = sub.add_parser("trials")
     t.add_argument("--per-subgroup", type=int, default=10)
+    t.add_argument("--run-dir", type=Path, default=None,
+                   help="keep one record per finished trial here; a rerun resumes (and reports) from it")
+    t.add_argument("--shard", default="0/1", help="I/N: run every N-th trial starting at I (parallel workers)")
     t.add_argument("--out", type=Path, default=None)
     s = sub.add_parser("spiral")
     s.add_argument("--clearances", type=float, nargs="+", default=[0.5, 1.0, 2.0])
@@ -121,7 +126,8 @@ def main() -> None:
     if args.cmd == "rtf":
         out: object = bench_rtf(args.seconds)
     elif args.cmd == "trials":
-        report, _ = run_trials(trial_suite(args.per_subgroup))
+        index, count = (int(v) for v in args.shard.split("/"))
+        report, _ = run_trials(trial_suite(args.per_subgroup), run_dir=args.run_dir, shard=(index, count))
         out = report.model_dump(mode="json")
     else:
         out = bench_spiral(args.clearances, args.errors, args.repeats, args.seed)

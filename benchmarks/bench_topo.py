@@ -12,7 +12,13 @@ overlap, which TOPO never looks at). Two regimes are timed:
 
 Local plans are the oracle's (computed per tile, outside the timing). Each TOPO run is timed over
 :data:`REPEATS` repetitions (best of), and peak memory is measured with ``tracemalloc`` on a separate run.
-Every merged plan is dry-run on the true scene. Usage::
+Every merged plan is dry-run on the true scene.
+
+Two baselines are timed in the same run on the same local plans, so the figures that matter are ratios that
+do not depend on the machine: ``concat`` (the naive merger: the local plans concatenated in input order, then
+one dry run of the result, which is what any planner that checks its output pays at least) and ``kahn``
+(TOPO with cross-pair inference, pruning and staging all off: a plain Kahn sort of the union of the local
+chains, i.e. the cost of the graph machinery without the token reasoning). Usage::
 
     .venv/bin/python benchmarks/bench_topo.py [--sizes 5 20 50 100 200] [--json out.json]
 """
@@ -25,9 +31,10 @@ import logging
 import sys
 import time
 import tracemalloc
+from collections.abc import Callable
 
 from pegboard.model import LocalPlan, Pair, Part, PartKind, Pose, Scene, Task, TaskMode
-from pegboard.planning.topo import merge
+from pegboard.planning.topo import TopoConfig, merge
 from pegboard.scenes.catalogue import CATALOGUE
 from pegboard.scenes.generator import SceneSpec, generate_scene
 from pegboard.world.checker import dry_run
@@ -98,15 +105,27 @@ def tiled_scene(n_pairs: int, *, held: bool, seed: int = BASE_SEED) -> tuple[Sce
     return scene, plans
 
 
-def measure(scene: Scene, plans: list[LocalPlan]) -> dict[str, object]:
-    """Best-of time, tracemalloc peak, graph sizes and the dry-run verdict of one TOPO merge."""
-    s0, kinds = initial_state(scene), part_kinds(scene)
+KAHN = TopoConfig(cross=False, prune=False, staged=False, protect_initial=False, planner="kahn")
+"""The graph-only baseline: no token reasoning, no pruning, one FIFO Kahn sort."""
+
+
+def _best_of(fn: Callable[[], object]) -> float:
     best = float("inf")
-    result = None
     for _ in range(REPEATS):
         start = time.perf_counter()
-        result = merge(plans, s0, kinds, scene.id)
+        fn()
         best = min(best, time.perf_counter() - start)
+    return best
+
+
+def measure(scene: Scene, plans: list[LocalPlan]) -> dict[str, object]:
+    """Best-of times (TOPO and both baselines), tracemalloc peak, graph sizes and the dry-run verdict."""
+    s0, kinds = initial_state(scene), part_kinds(scene)
+    result = merge(plans, s0, kinds, scene.id)
+    best = _best_of(lambda: merge(plans, s0, kinds, scene.id))
+    concat = [step for lp in plans for step in lp.topological_order()]
+    concat_s = _best_of(lambda: dry_run(scene, concat))
+    kahn_s = _best_of(lambda: merge(plans, s0, kinds, scene.id, KAHN))
     tracemalloc.start()
     merge(plans, s0, kinds, scene.id)
     _, peak = tracemalloc.get_traced_memory()
@@ -122,6 +141,11 @@ def measure(scene: Scene, plans: list[LocalPlan]) -> dict[str, object]:
         "removed_nodes": len(result.pruning.removed_nodes),
         "steps": len(result.plan.steps),
         "time_ms": round(1000 * best, 2),
+        "concat_ms": round(1000 * concat_s, 2),
+        "kahn_ms": round(1000 * kahn_s, 2),
+        "ratio_vs_concat": round(best / concat_s, 2),
+        "ratio_vs_kahn": round(best / kahn_s, 2),
+        "concat_executable": dry_run(scene, concat).executable,
         "peak_mib": round(peak / 2**20, 3),
         "executable": report.executable,
     }
@@ -143,7 +167,9 @@ def main(argv: list[str] | None = None) -> int:
             sys.stdout.write(
                 f"{row['regime']:>4} pairs={row['pairs']:>4} nodes={row['nodes']:>5} cross={row['cross_edges']:>6} "
                 f"removed={row['removed_nodes']:>4} time={row['time_ms']:>9.2f} ms "
-                f"peak={row['peak_mib']:>7.3f} MiB executable={row['executable']}\n"
+                f"(x{row['ratio_vs_concat']} concat+dry-run, x{row['ratio_vs_kahn']} kahn) "
+                f"peak={row['peak_mib']:>7.3f} MiB executable={row['executable']} "
+                f"concat executable={row['concat_executable']}\n"
             )
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:

@@ -11,7 +11,8 @@ from pegboard.execution.cell import build_cell
 from pegboard.execution.runtime import CellRuntime, drive
 from pegboard.execution.skills import SEATED_FRACTION, SERVO_TOLERANCE_M, Belief, Skills
 from pegboard.execution.vision import WristCamera
-from pegboard.model import Scene, Shape
+from pegboard.model import RestRelation, Scene, Shape
+from pegboard.scenes.catalogue import CATALOGUE
 
 if TYPE_CHECKING:
     from conftest import SceneFactory
@@ -87,3 +88,23 @@ def test_release_places_the_part_upright_in_a_free_zone(scenes: SceneFactory) ->
     for other in ("hole_1",):
         assert np.linalg.norm(pos[:2] - sk.cell.part_pos(other)[:2]) > 0.04
     assert sk.cell.part_tilt_deg("peg_1") < 5.0
+
+
+def test_remove_relocalizes_the_target_it_uncovered(scenes: SceneFactory) -> None:
+    # A gear resting over the edge of the hole (the generator's "occluding" relation) hides part of the hole, so
+    # the hole's first pose estimate is off; after the gear is removed, the estimate must be measured again.
+    hole_pose = next(p for p in scenes.peg().parts if p.id == "hole_1").pose
+    hole = CATALOGUE["hole_circle_M"]
+    gear = scenes.part("gear_9", "gear_spur_S", hole_pose.x_m + hole.footprint_mm / 2000 * 0.6, hole_pose.y_m,
+                       rests_on="hole_1", rest_relation=RestRelation.OCCLUDING)
+    gear = gear.model_copy(update={"pose": gear.pose.model_copy(update={"z_m": hole.height_mm / 1000})})
+    sk = _skills(scenes.peg(extra=[gear]))
+    assert drive(sk.runtime, sk.localize("hole_1")).ok
+    sk.belief.localized["hole_1"].x_m -= 0.006  # make the occlusion bias explicit and large
+    result = drive(sk.runtime, sk.remove("hole_1", "gear_9"), timeout_s=90)
+    assert result.ok, result.cause
+    assert result.detail["relocalized_shift_mm"] > 5.0
+    loc, true = sk.belief.localized["hole_1"], sk.cell.part_pos("hole_1")
+    assert np.hypot(loc.x_m - true[0], loc.y_m - true[1]) < 0.0005
+    gear_pos = sk.cell.part_pos("gear_9")
+    assert np.hypot(gear_pos[0] - true[0], gear_pos[1] - true[1]) > 0.04

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import py_trees
 from py_trees.common import ParallelPolicy, Status
 
-from pegboard.execution.skills import Belief, SkillResult, Skills, failure, success
+from pegboard.execution.skills import SPIRAL_MAX_DURATION_S, Belief, SkillResult, Skills, failure, success
 from pegboard.model import ActionName, GlobalPlan, GlobalStep, PartKind, PlanStep, Scene
 from pegboard.model.trace import StepOutcome, StepStatus
 from pegboard.world.actions import ACTION_TABLE, GroundingError, RoleSource, ground
@@ -45,12 +45,12 @@ MAX_REENTRIES = 2
 STEP_TIMEOUT_S: dict[ActionName, float] = {
     ActionName.LOCALIZE: 45.0,
     ActionName.PICK: 45.0,
-    ActionName.INSERT: 80.0,
+    ActionName.INSERT: SPIRAL_MAX_DURATION_S + 45.0,
     ActionName.RELEASE: 30.0,
     ActionName.REMOVE: 90.0,
     ActionName.ALIGN: 20.0,
 }
-"""Simulated-time budget of one attempt of each action."""
+"""Simulated-time budget of one attempt of each action (insert: a full 10 mm spiral plus approach, push, retreat)."""
 MAX_REPAIR_DEPTH = 3
 
 

@@ -59,6 +59,8 @@ SPIRAL_MAX_RADIUS_M = 0.010
 SPIRAL_PITCH_M = 0.0004
 """Radial advance per turn; under twice the 0.25 mm radial clearance, so the path passes every capture zone."""
 SPIRAL_SPEED_M_S = 0.012
+SPIRAL_MAX_DURATION_S = math.pi * SPIRAL_MAX_RADIUS_M**2 / (SPIRAL_PITCH_M * SPIRAL_SPEED_M_S)
+"""Time a full spiral to the maximum radius takes (path length pi R^2 / pitch at constant speed), ~65 s."""
 CAPTURE_DROP_M = 0.0015
 """Depth drop below the contact plane that means the male entered the opening."""
 CAPTURE_CONFIRM_M = 0.004
@@ -569,7 +571,16 @@ class Skills:
             if not result.ok:
                 return result
         logger.info("removed %s from %s", blocker_id, target_id)
-        return success()
+        if target_id not in self.belief.localized:
+            return success()
+        # The target's pose was measured while the blocker covered part of it, which biases the mask centroid
+        # (by up to ~10 mm for a gear resting off-centre on a hole): measure it again now that it is clear.
+        stale = self.belief.localized[target_id]
+        result = yield from self.localize(target_id)
+        if not result.ok:
+            return result
+        fresh = self.belief.localized[target_id]
+        return success(relocalized_shift_mm=math.hypot(fresh.x_m - stale.x_m, fresh.y_m - stale.y_m) * 1000)
 
     # ------------------------------------------------------------------ align
     def align(self, female_id: str) -> SkillGen:

@@ -1,40 +1,40 @@
-"""A trial suite mirroring the paper's real-robot evaluation (section VI-C) and its report.
+"""The execution trial suite mirroring the paper's real-robot evaluation (section VI-C) and its report.
 
-30 independent and 30 dependent scenes, each group in three subgroups of 10, generated with the scene
-generator from fixed seeds: independent scenes with 1, 2 and 3 pairs; dependent scenes whose interference is
-cross-stacking, a gear chain or cross-holding. Each scene is executed from a plan (the oracle's by default) and
-the report gives success per group and subgroup, failures attributed to the failing skill and its cause,
-simulated and wall time per trial, peak contact forces and per-skill success/duration.
+The scenes are the committed ``trials60`` suite (:mod:`pegboard.scenes.suites`): 30 independent and 30
+dependent scenes, each group in the paper's three subgroups of 10 (``llm``: LLM-pruning dominant, ``supp``:
+supportive-action dominant, ``mixed``: mixed edge cases). Each scene is executed from a plan (the oracle's by
+default) and the report gives success per group and subgroup, failures attributed to the failing skill and
+its cause, simulated and wall time per trial, peak contact forces and per-skill success/duration.
+
+A run can write one file per finished trial into a run directory; rerunning with the same directory skips
+the trials already there, so an interrupted suite resumes without losing finished trials, and several
+processes can share the suite by shards (``shard=(i, n)`` runs every n-th trial starting at i).
 """
 
 from __future__ import annotations
 
 import logging
+import re
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, ValidationError
 
 from pegboard.execution.executor import ExecuteOptions, execute_plan
-from pegboard.io import InputError
-from pegboard.model import Dependency, GlobalPlan, Scene, TaskMode, Variant
+from pegboard.io import InputError, atomic_write_text
+from pegboard.model import Dependency, GlobalPlan, Scene
 from pegboard.model.common import StrictModel
 from pegboard.model.trace import ExecutionTrace
-from pegboard.scenes.generator import GenerationError, SceneSpec, generate_scene
+from pegboard.scenes import load_suite
 from pegboard.world.oracle import global_plan
 
 logger = logging.getLogger(__name__)
 
-TRIALS_PER_SUBGROUP = 10
-TRIAL_SEED_BASE = 40_000
-MAX_SEED_TRIES = 200
-INDEPENDENT_SUBGROUPS: dict[str, int] = {"1-pair": 1, "2-pair": 2, "3-pair": 3}
-DEPENDENT_SUBGROUPS: dict[str, Variant] = {
-    "cross-stacking": Variant.CROSS_STACKING,
-    "gear-chain": Variant.GEAR_CHAIN,
-    "cross-holding": Variant.CROSS_HOLDING,
-}
+TRIAL_SUITE = "trials60"
+TRIAL_ID = re.compile(r"^trial_[id]_(?P<subgroup>[a-z]+)\d+$")
+"""Scene ids of the trial suite: ``trial_<i|d>_<subgroup><nn>``."""
 
 
 @dataclass(frozen=True)
@@ -46,31 +46,19 @@ class Trial:
     scene: Scene
 
 
-def trial_suite(per_subgroup: int = TRIALS_PER_SUBGROUP) -> list[Trial]:
-    """The 2 x 3 x ``per_subgroup`` trial scenes (deterministic)."""
+def trial_suite(per_subgroup: int | None = None, suite: str = TRIAL_SUITE) -> list[Trial]:
+    """The trial scenes of ``suite`` in suite order, keeping the first ``per_subgroup`` of each subgroup."""
     trials: list[Trial] = []
-    seed = TRIAL_SEED_BASE
-    for name, n in INDEPENDENT_SUBGROUPS.items():
-        for k in range(per_subgroup):
-            spec = SceneSpec(scene_id=f"trial_i_{name}_{k:02d}", n_pairs=n, mode=TaskMode.MACRO)
-            trials.append(Trial(Dependency.INDEPENDENT, name, generate_scene(spec, seed)))
-            seed += 1
-    for name, variant in DEPENDENT_SUBGROUPS.items():
-        found = 0
-        tries = 0
-        while found < per_subgroup:
-            tries += 1
-            if tries > MAX_SEED_TRIES * per_subgroup:
-                raise GenerationError(f"could not generate {per_subgroup} dependent scenes with {variant.value}")
-            spec = SceneSpec(scene_id=f"trial_d_{name}_{found:02d}", n_pairs=2, dependency=Dependency.DEPENDENT)
-            seed += 1
-            try:
-                scene = generate_scene(spec, seed)
-            except GenerationError:
-                continue
-            if variant in scene.variants:
-                trials.append(Trial(Dependency.DEPENDENT, name, scene))
-                found += 1
+    taken: Counter[tuple[Dependency, str]] = Counter()
+    for scene in load_suite(suite).scenes:
+        match = TRIAL_ID.match(scene.id)
+        if match is None:
+            raise ValueError(f"suite {suite}: scene id {scene.id!r} is not of the form trial_<i|d>_<subgroup><nn>")
+        key = (scene.dependency, match["subgroup"])
+        if per_subgroup is not None and taken[key] >= per_subgroup:
+            continue
+        taken[key] += 1
+        trials.append(Trial(scene.dependency, match["subgroup"], scene))
     return trials
 
 
@@ -118,37 +106,110 @@ def _cause_class(cause: str | None) -> str:
     return cause.split(":")[0]
 
 
+class SkillRun(StrictModel):
+    """One executed plan step: its action, whether it succeeded, its simulated duration."""
+
+    action: str
+    success: bool
+    duration_s: float
+
+
+class TrialRecord(StrictModel):
+    """What a run directory keeps of one finished trial (enough to rebuild the report)."""
+
+    result: TrialResult
+    skill_runs: list[SkillRun] = Field(default_factory=list)
+    real_time_factor: float = 0.0
+
+
+def run_trial(trial: Trial, planner: Callable[[Scene], GlobalPlan] = global_plan,
+              options: ExecuteOptions | None = None) -> tuple[TrialRecord, ExecutionTrace | None]:
+    """Execute one trial; bad inputs are recorded as a failure of the ``input`` step, not raised."""
+    try:
+        trace = execute_plan(trial.scene, planner(trial.scene), options or ExecuteOptions())
+    except InputError as err:
+        row = TrialResult(scene_id=trial.scene.id, group=trial.group.value, subgroup=trial.subgroup,
+                          success=False, failed_skill="input", cause=str(err))
+        return TrialRecord(result=row), None
+    failed = next((s for s in trace.steps if s.gid == trace.failed_step), None)
+    row = TrialResult(
+        scene_id=trial.scene.id, group=trial.group.value, subgroup=trial.subgroup, success=trace.success,
+        failed_skill=failed.action if failed else (None if trace.success else "verdict"),
+        cause=trace.cause, sim_time_s=trace.sim_time_s, wall_time_s=trace.wall_time_s,
+        peak_force_n=trace.peak_force_n, recoveries=trace.recoveries,
+    )
+    runs = [SkillRun(action=s.action, success=s.status.value == "success", duration_s=s.sim_duration_s)
+            for s in trace.steps if s.status.value != "not_run"]
+    return TrialRecord(result=row, skill_runs=runs, real_time_factor=trace.real_time_factor), trace
+
+
+def _load_record(path: Path) -> TrialRecord | None:
+    try:
+        return TrialRecord.model_validate_json(path.read_text(encoding="utf-8"))
+    except (OSError, ValidationError):
+        logger.warning("ignoring unreadable trial record %s; the trial will be rerun", path)
+        return None
+
+
 def run_trials(trials: Iterable[Trial], planner: Callable[[Scene], GlobalPlan] = global_plan,
-               options: ExecuteOptions | None = None) -> tuple[TrialReport, list[ExecutionTrace]]:
-    """Execute every trial; a trial whose inputs are bad is recorded as a failure, not raised."""
-    options = options or ExecuteOptions()
-    rows: list[TrialResult] = []
+               options: ExecuteOptions | None = None, *, run_dir: Path | None = None,
+               shard: tuple[int, int] = (0, 1),
+               on_trial: Callable[[TrialRecord], None] | None = None) -> tuple[TrialReport, list[ExecutionTrace]]:
+    """Execute every trial (of this shard) and report on them; with ``run_dir``, resume and keep each record.
+
+    The report covers every trial of ``trials`` that has a record: those run now and, with ``run_dir``,
+    those another shard or an earlier run left there. Traces are returned only for trials run now.
+    """
+    index, count = shard
+    if not 0 <= index < count:
+        raise ValueError(f"shard {index}/{count}: the index must be in [0, {count})")
+    trials = list(trials)
+    if run_dir is not None:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    records: dict[str, TrialRecord] = {}
     traces: list[ExecutionTrace] = []
-    skill_runs: dict[str, list[tuple[bool, float]]] = defaultdict(list)
-    for trial in trials:
-        try:
-            trace = execute_plan(trial.scene, planner(trial.scene), options)
-        except InputError as err:
-            rows.append(TrialResult(scene_id=trial.scene.id, group=trial.group.value, subgroup=trial.subgroup,
-                                    success=False, failed_skill="input", cause=str(err)))
+    for k, trial in enumerate(trials):
+        path = run_dir / f"{trial.scene.id}.json" if run_dir is not None else None
+        done = _load_record(path) if path is not None and path.exists() else None
+        if done is not None:
+            records[trial.scene.id] = done
             continue
-        traces.append(trace)
-        failed = next((s for s in trace.steps if s.gid == trace.failed_step), None)
-        rows.append(TrialResult(
-            scene_id=trial.scene.id, group=trial.group.value, subgroup=trial.subgroup, success=trace.success,
-            failed_skill=failed.action if failed else (None if trace.success else "verdict"),
-            cause=trace.cause, sim_time_s=trace.sim_time_s, wall_time_s=trace.wall_time_s,
-            peak_force_n=trace.peak_force_n, recoveries=trace.recoveries,
-        ))
-        for s in trace.steps:
-            if s.status.value != "not_run":
-                skill_runs[s.action].append((s.status.value == "success", s.sim_duration_s))
-        logger.info("trial %s: %s (%s)", trial.scene.id, "success" if trace.success else "failure", trace.cause)
-    return summarize(rows, skill_runs, traces), traces
+        if k % count != index:
+            continue
+        record, trace = run_trial(trial, planner, options)
+        if trace is not None:
+            traces.append(trace)
+        if path is not None:
+            atomic_write_text(path, record.model_dump_json(indent=1) + "\n")
+        records[trial.scene.id] = record
+        if on_trial is not None:
+            on_trial(record)
+        logger.info("trial %s: %s (%s)", trial.scene.id, "success" if record.result.success else "failure",
+                    record.result.cause)
+    if run_dir is not None:  # pick up what other shards finished meanwhile
+        for trial in trials:
+            path = run_dir / f"{trial.scene.id}.json"
+            if trial.scene.id not in records and path.exists():
+                late = _load_record(path)
+                if late is not None:
+                    records[trial.scene.id] = late
+    ordered = [records[t.scene.id] for t in trials if t.scene.id in records]
+    return report_from_records(ordered), traces
+
+
+def report_from_records(records: Iterable[TrialRecord]) -> TrialReport:
+    """The report over finished trial records."""
+    records = list(records)
+    skill_runs: dict[str, list[tuple[bool, float]]] = defaultdict(list)
+    for rec in records:
+        for run in rec.skill_runs:
+            skill_runs[run.action].append((run.success, run.duration_s))
+    rtf = [r.real_time_factor for r in records if r.real_time_factor > 0]
+    return summarize([r.result for r in records], skill_runs, rtf)
 
 
 def summarize(rows: list[TrialResult], skill_runs: dict[str, list[tuple[bool, float]]],
-              traces: list[ExecutionTrace]) -> TrialReport:
+              real_time_factors: list[float]) -> TrialReport:
     """Aggregate trial rows into the report."""
 
     def rate(sel: list[TrialResult]) -> float:
@@ -162,7 +223,7 @@ def summarize(rows: list[TrialResult], skill_runs: dict[str, list[tuple[bool, fl
                          mean_duration_s=round(sum(d for _, d in v) / len(v), 2))
         for name, v in sorted(skill_runs.items())
     }
-    rtf = [t.real_time_factor for t in traces if t.real_time_factor > 0]
+    rtf = real_time_factors
     return TrialReport(
         results=rows,
         success_by_group={g: rate([r for r in rows if r.group == g]) for g in groups},

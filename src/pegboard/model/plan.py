@@ -122,7 +122,9 @@ class Attempt(StrictModel):
     accepted: bool = False
     prompt_tokens: int | None = Field(default=None, ge=0, description="Tokens in the prompt, if the LLM said.")
     completion_tokens: int | None = Field(default=None, ge=0, description="Tokens generated.")
-    latency_s: float | None = Field(default=None, ge=0, description="Wall time of the LLM call (0 if cached).")
+    latency_s: float | None = Field(
+        default=None, ge=0, description="Wall time of the LLM call when it was made (kept on a cache replay)."
+    )
     cached: bool = Field(default=False, description="The response came from the response cache.")
 
 

@@ -40,6 +40,11 @@ def test_first_try_success(peg_case) -> None:  # type: ignore[no-untyped-def]
     assert llm.prompts[0].startswith(FEW_SHOT_PREFIX) and llm.prompts[0].endswith("plan: ")
     assert llm.kwargs[0]["temperature"] == 0.0 and llm.kwargs[0]["json_schema"]["required"] == ["steps"]
     assert len(out.calls) == 1 and out.calls[0].prompt_tokens > 0
+    # The attempt carries the call's cost, so a LocalPlan alone says what its plan cost.
+    attempt = out.plan.attempts[0]
+    assert attempt.prompt_tokens == len(llm.prompts[0]) // 4 == out.calls[0].prompt_tokens
+    assert attempt.completion_tokens == out.calls[0].completion_tokens > 0
+    assert attempt.latency_s == 0.001 and attempt.cached is False
 
 
 def test_recovery_injects_tried_plan_fail_and_guide(peg_case) -> None:  # type: ignore[no-untyped-def]

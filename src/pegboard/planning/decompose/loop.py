@@ -143,6 +143,8 @@ def generate_and_validate(
         attempts.append(Attempt(
             index=k, prompt=prompt if config.record_prompts else None, response=text,
             steps=parsed.steps, guide=guide, fail=fail, accepted=accepted,
+            prompt_tokens=completion.prompt_tokens, completion_tokens=completion.completion_tokens,
+            latency_s=completion.latency_s, cached=completion.cached,
         ))
         if accepted:
             plan = LocalPlan(pair_id=ctx.pair.id, nodes=steps, edges=edges, source=PlanSource.LLM, attempts=attempts)
