@@ -22,6 +22,7 @@ from pegboard.execution.bt import (
 )
 from pegboard.execution.cell import Cell
 from pegboard.execution.executor import ExecuteOptions, execute_plan
+from pegboard.execution.runtime import SAFETY_FORCE_N
 from pegboard.model import ActionName, PlanStep, Shape, SizeClass
 from pegboard.world.actions import ACTION_TABLE
 from pegboard.world.oracle import global_plan
@@ -108,7 +109,35 @@ def test_gear_goes_onto_a_premounted_hub_gear(scenes: SceneFactory) -> None:
     assert trace.pairs[0].seated_fraction > 0.9
 
 
-def test_ft_overload_stops_the_skill_and_recovers(scenes: SceneFactory) -> None:
+def test_ft_overload_from_a_collision_stops_the_skill_and_recovers(scenes: SceneFactory) -> None:
+    # A collision while the peg is carried to the hole: 120 N on the gripper for 20 ms, sensed through the
+    # flange F/T sensor at the cell's real 60 N safety threshold. The skill must stop, recovery must run, and
+    # the re-entered step must still assemble the pair.
+    scene = scenes.peg()
+    hole = next(p for p in scene.parts if p.id == "hole_1").pose
+    hit: list[float] = []
+
+    def collide(cell: Cell, t: float) -> None:
+        tcp = cell.tcp_pos()
+        carrying = cell.part_pos("peg_1")[2] > 0.05
+        near_hole = math.hypot(tcp[0] - hole.x_m, tcp[1] - hole.y_m) < 0.03
+        if not hit and carrying and near_hole:
+            hit.append(t)
+        active = bool(hit) and t - hit[0] < 0.02
+        cell.data.xfrc_applied[cell.gripper_body, :3] = (120.0, 0.0, 0.0) if active else (0.0, 0.0, 0.0)
+
+    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(), frame_hook=collide)
+    assert hit
+    assert trace.success, trace.cause
+    assert trace.recoveries == 1 and trace.peak_force_n > SAFETY_FORCE_N
+    interrupted = [s for s in trace.steps if s.attempts == 2]
+    assert len(interrupted) == 1 and interrupted[0].status.value == "success"
+    assert trace.pairs[0].assembled
+
+
+def test_jam_under_a_lowered_threshold_latches_the_stop_and_gives_up(scenes: SceneFactory) -> None:
+    # The latch path on a sustained contact (not a spike): the peg lands on the rim of a hole turned beyond
+    # the clearance, and a threshold below the push force stops every attempt.
     scene = scenes.peg(Shape.SQUARE, SizeClass.L, hole_yaw=JAM_YAW_DEG)
     trace = execute_plan(scene, global_plan(scene), ExecuteOptions(safety_force_n=8.0, max_reentries=1))
     assert not trace.success

@@ -140,6 +140,12 @@ class CellRuntime:
         """Re-arm the safety stop after recovery."""
         self.overload = None
 
+    def within_limits(self, sample: FTSample | None = None) -> bool:
+        """Whether a sample (default: the latest) is inside the force and torque safety thresholds."""
+        sample = sample or self.ft()
+        torque = math.sqrt(sum(x * x for x in sample.torque))
+        return sample.force_norm <= self.safety_force_n and torque <= self.safety_torque_nm
+
     # ----------------------------------------------------------------- gripper
     def grip(self, close: bool, opening_m: float = 2 * FINGER_HALF_STROKE_M) -> None:
         """Command the fingers closed (force-limited) or open to ``opening_m`` (default: fully)."""
@@ -177,10 +183,7 @@ class CellRuntime:
         if not c.finite():
             raise SimulationError(f"simulation diverged at t={d.time:.3f} s (non-finite or runaway state)")
         sample = self._sample()
-        if self.overload is None and (
-            sample.force_norm > self.safety_force_n
-            or math.sqrt(sum(x * x for x in sample.torque)) > self.safety_torque_nm
-        ):
+        if self.overload is None and not self.within_limits(sample):
             torque = math.sqrt(sum(x * x for x in sample.torque))
             self.overload = (f"F/T limit exceeded: |F|={sample.force_norm:.1f} N, |T|={torque:.2f} N m "
                              f"at t={d.time:.2f} s")

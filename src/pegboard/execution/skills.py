@@ -79,6 +79,9 @@ RELEASE_REST_Z_M = 0.005
 """A released upright part's bottom must end this close to the table."""
 # align
 ALIGN_TOLERANCE_DEG = 2.0
+# recovery
+RECOVERY_SETTLE_S = 1.0
+"""How long recovery holds still waiting for the F/T wrench to fall back inside the safety limits."""
 
 
 class SkillStatus(str, Enum):
@@ -613,6 +616,13 @@ class Skills:
     def recover(self) -> SkillGen:
         """Lift along Z to the safe plane, retreat to the observation pose, reset the gripper."""
         rt = self.runtime
+        # Re-arm the safety stop only once the wrench is back inside the limits: clearing it while a collision
+        # is still pressing on the tool would trip it again on the next tick.
+        t_end = self.cell.time + RECOVERY_SETTLE_S
+        while not rt.within_limits() and self.cell.time < t_end:
+            yield
+        if not rt.within_limits():
+            return failure(f"recovery: F/T still beyond the limits after {RECOVERY_SETTLE_S:.1f} s")
         rt.clear_overload()
         rt.segment = None
         rt.set_stiffness(FREE_STIFFNESS)
