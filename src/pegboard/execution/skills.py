@@ -426,49 +426,90 @@ class Skills:
             return failure(rt.overload)
         if contact_z is None:
             contact_z = float(self.cell.tcp_pos()[2])
-        depth_in = start[2] - APPROACH_CLEARANCE_M - contact_z
+        # TCP height at which the male's bottom touches the female's top, from the localized pose.
+        rim_z = start[2] - APPROACH_CLEARANCE_M
+        depth_in = rim_z - contact_z
         detail: dict[str, float] = {"contact_depth_mm": depth_in * 1000}
-        if depth_in < CAPTURE_DROP_M:
-            # On the rim: spiral at constant push until the depth drops.
-            captured, radius = yield from self._spiral(start[:2], contact_z, yaw)
-            detail["spiral_radius_mm"] = radius * 1000
+        need = SEATED_FRACTION * full_depth
+        if depth_in >= CAPTURE_DROP_M:
+            # Went straight in: push to full depth.
+            reached = yield from self._push(bottom_target)
             if rt.overload:
                 return failure(rt.overload, **detail)
-            if not captured:
-                here = self.cell.tcp_pos()
-                yield from self._move((here[0], here[1], top + 0.03 + m.geometry.grasp_height_m), yaw)
-                return failure("insert: spiral search found no opening within 10 mm", **detail)
-        # Compliant push to full depth: the spring pulls towards a target below the seat.
+        else:
+            # On the rim: spiral at constant push until the depth drops, then push. A push that stalls short of
+            # the seat was a false capture (the male tipped into the edge of the opening): back out to the
+            # contact plane and resume the spiral where it stopped.
+            theta = 0.0
+            false_captures = 0
+            while True:
+                captured, theta = yield from self._spiral(start[:2], contact_z, yaw, theta)
+                detail["spiral_radius_mm"] = SPIRAL_PITCH_M / (2 * math.pi) * theta * 1000
+                if rt.overload:
+                    return failure(rt.overload, **detail)
+                if not captured:
+                    here = self.cell.tcp_pos()
+                    yield from self._move((here[0], here[1], top + 0.03 + m.geometry.grasp_height_m), yaw)
+                    return failure("insert: spiral search found no opening within 10 mm", **detail)
+                reached = yield from self._push(bottom_target)
+                if rt.overload:
+                    return failure(rt.overload, **detail)
+                if rim_z - reached >= need:
+                    break
+                false_captures += 1
+                detail["false_captures"] = float(false_captures)
+                logger.info("insert: push stalled %.1f mm deep (seat needs %.1f mm): false capture, resuming spiral",
+                            (rim_z - reached) * 1000, need * 1000)
+                yield from self._back_out(contact_z + 0.002, yaw)
+                if rt.overload:
+                    return failure(rt.overload, **detail)
+        detail["depth_reached_mm"] = (rim_z - reached) * 1000
+        detail["insert_time_s"] = self.cell.time - t0
+        return success(**detail)
+
+    def _push(self, bottom_target: float) -> Generator[None, None, float]:
+        """Compliant push towards a target below the seat until the TCP stalls; returns the TCP height reached."""
+        rt = self.runtime
         rt.segment = None
+        rt.set_stiffness(COMPLIANT_STIFFNESS)
         here = self.cell.tcp_pos()
         rt.controller.target_pos = np.array([here[0], here[1], bottom_target - 0.01])
         rt.controller.wrench_ff[:] = 0.0
         t_end = self.cell.time + PUSH_TIMEOUT_S
-        last = here[2]
+        last = float(here[2])
         stall_since = self.cell.time
         while self.cell.time < t_end:
             yield
             if rt.overload:
-                return failure(rt.overload, **detail)
+                break
             z = float(self.cell.tcp_pos()[2])
             if abs(z - last) > 0.0002:
                 last, stall_since = z, self.cell.time
             elif self.cell.time - stall_since > 0.3:
                 break
-        detail["insert_time_s"] = self.cell.time - t0
-        return success(**detail)
+        return float(self.cell.tcp_pos()[2])
 
-    def _spiral(self, centre: np.ndarray, contact_z: float, yaw: float) -> Generator[None, None, tuple[bool, float]]:
-        """Archimedean spiral r = b theta at constant tangential speed and constant push; capture = depth drop."""
+    def _back_out(self, z: float, yaw: float) -> Generator[None, None, None]:
+        """Compliantly lift the held male straight up to height ``z`` (out of a false capture)."""
+        rt = self.runtime
+        here = self.cell.tcp_pos()
+        rt.controller.set_target(np.array([here[0], here[1], z]), yaw)
+        t_end = self.cell.time + 1.0
+        while self.cell.time < t_end and float(self.cell.tcp_pos()[2]) < z - 0.0005 and not rt.overload:
+            yield
+
+    def _spiral(self, centre: np.ndarray, contact_z: float, yaw: float,
+                theta: float = 0.0) -> Generator[None, None, tuple[bool, float]]:
+        """Archimedean spiral r = b theta at constant tangential speed and constant push, from angle ``theta``;
+        capture = a depth drop that keeps sinking. Returns (captured, angle reached)."""
         rt = self.runtime
         rt.segment = None
         rt.set_stiffness(SPIRAL_STIFFNESS)
         kz = SPIRAL_STIFFNESS[2]
         z_cmd = contact_z - PUSH_FORCE_N / kz
         b = SPIRAL_PITCH_M / (2 * math.pi)
-        theta = 0.0
         dt = 0.001
-        r = 0.0
+        r = b * theta
         while r < SPIRAL_MAX_RADIUS_M:
             # Advance theta so the arc length per tick matches the speed (ds = sqrt(r^2 + b^2) dtheta).
             for _ in range(10):
@@ -479,7 +520,7 @@ class Skills:
             rt.controller.set_target(np.array([x, y, z_cmd]), yaw)
             yield
             if rt.overload:
-                return False, r
+                return False, theta
             if float(self.cell.tcp_pos()[2]) < contact_z - CAPTURE_DROP_M:
                 # Confirm: a real capture keeps sinking under the push; a male tipping over an edge does not.
                 here = self.cell.tcp_pos()
@@ -489,13 +530,13 @@ class Skills:
                     yield
                 if float(self.cell.tcp_pos()[2]) <= contact_z - CAPTURE_CONFIRM_M:
                     rt.set_stiffness(COMPLIANT_STIFFNESS)
-                    return True, r
+                    return True, theta
                 logger.info("spiral: false capture at r=%.1f mm, resuming", r * 1000)
                 # The male tipped over an edge or wedged: measure the next drop from where it now rests.
                 contact_z = float(self.cell.tcp_pos()[2])
                 z_cmd = contact_z - PUSH_FORCE_N / kz
         rt.set_stiffness(COMPLIANT_STIFFNESS)
-        return False, r
+        return False, theta
 
     def true_insert_fraction(self, male_id: str, female_id: str) -> float:
         """True state: how far the male sits from the female's top towards its seat (0 on top, 1 seated), or 0 if
