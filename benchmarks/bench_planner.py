@@ -113,11 +113,12 @@ def main(argv: list[str] | None = None) -> int:
                     pair_rows.append(pair_metrics(scene, lp))
                 except KeyError:
                     pass  # a spuriously selected pair: counted by the selection metrics
-                calls_per_pair.append(sum(1 for a in lp.attempts if not a.cached))
+                # Calls, tokens and seconds as recorded when each response was made (a replayed response keeps
+                # its original cost); only live calls count against this run's stage-D time.
+                calls_per_pair.append(sum(1 for a in lp.attempts if a.response is not None))
                 tokens_per_pair.append(sum((a.prompt_tokens or 0) + (a.completion_tokens or 0) for a in lp.attempts))
-                pair_llm = sum(a.latency_s or 0.0 for a in lp.attempts if not a.cached)
-                llm_seconds.append(pair_llm)
-                scene_llm += pair_llm
+                llm_seconds.append(sum(a.latency_s or 0.0 for a in lp.attempts))
+                scene_llm += sum(a.latency_s or 0.0 for a in lp.attempts if not a.cached)
             for stage, seconds in result.seconds.items():
                 if not result.replayed.get(stage):
                     # Stage D's time without the language model's own time: planning latency excluding LLM.
@@ -143,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         "stage_ms_median": {k: round(1000 * statistics.median(v), 2) if v else None for k, v in stage_seconds.items()},
         "llm_calls_per_pair": round(statistics.mean(calls_per_pair), 2) if calls_per_pair else None,
         "llm_tokens_per_pair": round(statistics.mean(tokens_per_pair), 1) if tokens_per_pair else None,
-        "llm_seconds_per_pair_uncached": round(statistics.mean(llm_seconds), 3) if llm_seconds else None,
+        "llm_seconds_per_pair_recorded": round(statistics.mean(llm_seconds), 3) if llm_seconds else None,
         "wall_seconds": round(wall, 1),
     }
     report_json = {

@@ -188,19 +188,19 @@ class GroundingError(ValueError):
 
 
 def held_part(state: State) -> str | None:
-    """The part the gripper holds in ``state``, if any."""
-    for t in state:
-        if t.key == "holding":
-            return t.args[0]
-    return None
+    """The part the gripper holds in ``state``, if any.
+
+    A dry run is optimistic (a step with unmet preconditions still applies its effects), so a wrong plan can
+    reach a state with two ``holding`` tokens; the smallest id is returned then, never whichever one set
+    iteration (string hashing, randomised per process) happens to yield first, so that FAIL/GUIDE lines, the
+    prompts built from them and their response-cache keys are the same in every process.
+    """
+    return min((t.args[0] for t in state if t.key == "holding"), default=None)
 
 
 def support_of(state: State, part: str) -> str | None:
-    """The part ``part`` rests on in ``state``, if any."""
-    for t in state:
-        if t.key == "on" and t.args[0] == part:
-            return t.args[1]
-    return None
+    """The part ``part`` rests on in ``state``, if any (the smallest id if an optimistic state has several)."""
+    return min((t.args[1] for t in state if t.key == "on" and t.args[0] == part), default=None)
 
 
 @dataclass(frozen=True)

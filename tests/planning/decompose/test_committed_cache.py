@@ -9,19 +9,18 @@ from pegboard.llm.embedded import EmbeddedLlama
 from pegboard.model import Observation, PlanSource, Scene
 from pegboard.planning.decompose import decompose_detailed
 
-REPLAYED_SCENES = ("b100_i01", "b100_i02", "b100_i03", "b100_i04")
-"""Scenes whose every call is in the committed cache (the first scenes of the bench100 run)."""
 
-
-def test_replay_from_the_committed_cache(bench_scenes: list[Scene], bench_observations: dict[str, Observation]) -> None:
+def test_every_bench100_scene_replays_from_the_committed_cache(
+    bench_scenes: list[Scene], bench_observations: dict[str, Observation]
+) -> None:
+    # The committed cache must cover all of bench100 (perception seed 0), so `pegboard plan`, the demo and
+    # the planner benchmark replay without loading the model.
     cache = ResponseCache(None, [packaged_cache_dir()])
-    if len(cache) == 0:
-        pytest.skip("no committed LLM response cache")
     model = EmbeddedLlama()
     llm = CachedBackend(model, cache, mode=CacheMode.REPLAY)
-    by_id = {s.id: s for s in bench_scenes}
-    for scene_id in REPLAYED_SCENES:
-        scene = by_id[scene_id]
+    assert len(bench_scenes) == 100
+    for scene in bench_scenes:
+        scene_id = scene.id
         try:
             result = decompose_detailed(bench_observations[scene_id], scene.task.instruction, llm)
         except CacheMissError:

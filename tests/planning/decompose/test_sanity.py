@@ -160,3 +160,39 @@ def test_sanity_check_never_raises_and_accepts_only_goal_reaching_plans(
         assert c.goal in check.final_state
         assert all(line.startswith("GUIDE:") for line in rules.guide)
     assert all(line.startswith("FAIL:") for line in check.fail)
+
+
+_TWO_PICKS_SCRIPT = """
+import json
+from pegboard.model import ActionName, Pair, PairType, PartKind
+from pegboard.planning.decompose import PairContext, dry_run_check, rule_prune
+from pegboard.world import Token
+from pegboard.world.actions import step_for
+kinds = {"gear_4": PartKind.GEAR, "gear_5": PartKind.GEAR, "shaft_1": PartKind.SHAFT}
+start = frozenset({Token("gripper_free", ()), Token("clear", ("gear_4",)), Token("clear", ("gear_5",)),
+                   Token("movable", ("gear_5",)), Token("fixed", ("gear_4",)),
+                   Token("fits", ("gear_5", "gear_4"))})
+ctx = PairContext(Pair(id="p", type=PairType.GEAR_ON_GEAR, male="gear_5", female="gear_4"), start, kinds)
+plan = [step_for(ActionName.LOCALIZE, "gear_5", "v1"), step_for(ActionName.PICK, "gear_5", "v2"),
+        step_for(ActionName.PICK, "gear_4", "v3"), step_for(ActionName.LOCALIZE, "gear_4", "v4"),
+        step_for(ActionName.INSERT, "gear_4", "v5", into="gear_5")]
+rules = rule_prune(plan, ctx)
+print(json.dumps([rules.guide, dry_run_check(rules.steps, rules.edges, ctx).fail]))
+"""
+
+
+def test_guide_and_fail_lines_do_not_depend_on_the_process_hash_seed() -> None:
+    # Two picks leave the optimistic dry-run state holding two parts; which one "is held" must not depend on
+    # set iteration order (string hashes are randomised per process), or the retry prompts, and so the response
+    # cache keys, change from one process to the next.
+    import os
+    import subprocess
+    import sys
+
+    outputs = set()
+    for seed in ("1", "2", "3", "4", "5", "6"):
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        run = subprocess.run([sys.executable, "-c", _TWO_PICKS_SCRIPT], env=env, capture_output=True, text=True,
+                             check=True)
+        outputs.add(run.stdout)
+    assert len(outputs) == 1, outputs

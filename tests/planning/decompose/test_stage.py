@@ -89,11 +89,19 @@ def test_cache_makes_reruns_free_and_identical(
     calls = len(llm.prompts)
     again = decompose_detailed(obs, scene.task.instruction, llm, cache=cache)
     assert len(llm.prompts) == calls
-    assert [p.plan for p in again.pairs] == [p.plan for p in first.pairs]
+    # Identical plans; only the provenance flag of each attempt says the second run was replayed.
+    assert [_without_provenance(p.plan) for p in again.pairs] == [_without_provenance(p.plan) for p in first.pairs]
+    assert not any(a.cached for p in first.pairs for a in p.plan.attempts)
+    assert all(a.cached for p in again.pairs for a in p.plan.attempts)
     assert all(c.cached for p in again.pairs for c in p.calls)
     replay = CachedBackend(FakeLLM(["never"]), cache, mode=CacheMode.REPLAY)
     replay.name, replay.model = "fake", "scripted"
-    assert decompose_detailed(obs, scene.task.instruction, replay).plans == first.plans
+    replayed = decompose_detailed(obs, scene.task.instruction, replay).plans
+    assert [_without_provenance(p) for p in replayed] == [_without_provenance(p) for p in first.plans]
+
+
+def _without_provenance(plan: LocalPlan) -> dict[str, object]:
+    return plan.model_dump(exclude={"attempts": {"__all__": {"cached"}}})
 
 
 def test_run_suite_is_resumable_and_summarises(tmp_path: Path, bench_scenes: list[Scene]) -> None:
