@@ -9,7 +9,7 @@ import pytest
 
 from pegboard.execution.cell import build_cell
 from pegboard.execution.runtime import CellRuntime, drive
-from pegboard.execution.skills import SEATED_FRACTION, SERVO_TOLERANCE_M, Belief, Skills
+from pegboard.execution.skills import PREGRASP_MARGIN_M, SEATED_FRACTION, SERVO_TOLERANCE_M, Belief, Skills
 from pegboard.execution.vision import WristCamera
 from pegboard.model import RestRelation, Scene, Shape
 from pegboard.scenes.catalogue import CATALOGUE
@@ -45,6 +45,19 @@ def test_pick_then_insert_seats_the_peg_in_the_true_state(scenes: SceneFactory) 
     assert result.ok, result.cause
     assert sk.true_insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
     assert sk.belief.held is None and not sk.runtime.object_detected()
+    # The fingers let go just clear of the peg, not at the full 85 mm stroke that would sweep the neighbours.
+    width = sk.cell.parts["peg_1"].geometry.grasp_width_m
+    assert sk.cell.finger_opening_m() < width + PREGRASP_MARGIN_M + 0.002
+
+
+def test_a_held_part_is_localized_from_the_grasp_not_the_camera(scenes: SceneFactory) -> None:
+    sk = _skills(scenes.peg())
+    for gen in (sk.localize("peg_1"), sk.pick("peg_1")):
+        assert drive(sk.runtime, gen).ok
+    result = drive(sk.runtime, sk.localize("peg_1"))
+    assert result.ok and result.detail == {"in_gripper": 1.0}
+    loc, true = sk.belief.localized["peg_1"], sk.cell.part_pos("peg_1")
+    assert np.hypot(loc.x_m - true[0], loc.y_m - true[1]) < 0.002
 
 
 def test_spiral_search_finds_the_hole_after_a_3mm_localization_error(scenes: SceneFactory) -> None:

@@ -23,6 +23,7 @@ from pegboard.execution.geometry import MM
 from pegboard.execution.robot import FINGER_HALF_STROKE_M
 from pegboard.execution.runtime import CellRuntime
 from pegboard.execution.vision import WristCamera
+from pegboard.model import PartKind
 from pegboard.world.state import SYMMETRY_DEG, yaw_offset_deg
 
 logger = logging.getLogger(__name__)
@@ -183,6 +184,12 @@ class Skills:
             return self.runtime.overload or "motion interrupted"
         return None
 
+    def _let_go(self, held: PartHandle) -> None:
+        """Open the fingers just clear of the held part, as before the grasp: opened fully (85 mm), they would
+        sweep over the neighbours of a part set down low (a gear at the foot of its shaft) and knock them over."""
+        self.runtime.grip(close=False, opening_m=min(held.geometry.grasp_width_m + PREGRASP_MARGIN_M,
+                                                     2 * FINGER_HALF_STROKE_M))
+
     def _grasp_ok(self) -> bool:
         # gOBJ stays set while the fingers hold; a brief transient while moving is tolerated by the stall test.
         c = self.cell
@@ -190,8 +197,19 @@ class Skills:
 
     # ------------------------------------------------------------------ localize
     def localize(self, part_id: str) -> SkillGen:
-        """Move above the part's coarse position, then servo the wrist camera until its centre is on the TCP axis."""
+        """Move above the part's coarse position, then servo the wrist camera until its centre is on the TCP axis.
+
+        A part the robot holds is localized from proprioception instead (the TCP pose and the grasp): the
+        wrist camera cannot centre on what sits between its own fingers. A plan may localize a held part ahead
+        of releasing and re-picking it; the re-pick then measures it again, since the release disturbed it.
+        """
         h = self._handle(part_id)
+        if self.belief.held == part_id:
+            tcp = self.cell.tcp_pos()
+            top = float(tcp[2]) - h.geometry.grasp_height_m + h.geometry.height_m
+            yaw_deg = math.degrees(self._current_yaw()) + self.belief.held_offset_deg
+            self.belief.localized[part_id] = Localized(float(tcp[0]), float(tcp[1]), top, yaw_deg, self.cell.time)
+            return success(in_gripper=1.0)
         prior = self.belief.last_seen.get(part_id, (h.part.pose.x_m, h.part.pose.y_m))
         top_guess = h.part.pose.z_m + h.geometry.height_m
         yaw = self._current_yaw()
@@ -261,7 +279,10 @@ class Skills:
             candidates = [base + (k0 + k) * period for k in range(-int(180 // period), int(180 // period) + 1)]
             candidates = [c for c in candidates if abs(c - cur) <= 180.0]
         reach = opening / 2 + FINGER_CLEARANCE_M
-        others = [(self.cell.part_pos(pid), o.entry.footprint_mm * MM / 2)
+        # Each neighbour as a disc: round parts by their footprint's radius, square hole fixtures by the
+        # circumscribed radius, so a finger cannot land on a fixture's corner.
+        others = [(self.cell.part_pos(pid),
+                   o.entry.footprint_mm * MM / (math.sqrt(2.0) if o.part.kind is PartKind.HOLE else 2.0))
                   for pid, o in self.cell.parts.items() if pid != h.part.id and not o.part.in_gripper
                   and pid != self.belief.held]
 
@@ -387,7 +408,7 @@ class Skills:
         if not result.ok:
             return result
         # Release and retreat; the verdict is the true state after the fingers let go.
-        self.runtime.grip(close=False)
+        self._let_go(m)
         yield from self.runtime.wait(0.4)
         self.belief.held = None
         self.belief.last_disturbance_s = self.cell.time
@@ -592,7 +613,7 @@ class Skills:
         cause = yield from self._move((x, y, z), yaw, speed=PICK_SPEED_M_S)
         if cause:
             return failure(cause)
-        self.runtime.grip(close=False)
+        self._let_go(h)
         yield from self.runtime.wait(0.4)
         self.belief.held = None
         self.belief.last_disturbance_s = self.cell.time
