@@ -403,8 +403,11 @@ class Skills:
         try:
             result = yield from self._insert_contact(m, f, start, yaw, top)
         finally:
+            # Hold where the push ended before stiffening: the push target lies below the seat, and a stiff
+            # spring towards it would drive the opening fingers down onto the female once the male is let go.
+            self.runtime.segment = None
+            self.runtime.controller.hold_current(self.cell.data)
             self.runtime.set_stiffness(FREE_STIFFNESS)
-            self.runtime.controller.wrench_ff[:] = 0.0
         if not result.ok:
             return result
         # Release and retreat; the verdict is the true state after the fingers let go.
