@@ -415,6 +415,8 @@ class Skills:
         yield from self.runtime.wait(0.4)
         self.belief.held = None
         self.belief.last_disturbance_s = self.cell.time
+        # The male now sits on the female: that is where to look for it next (a mounted gear is a female later).
+        self.belief.last_seen[male_id] = (loc.x_m, loc.y_m)
         here = self.cell.tcp_pos()
         cause = yield from self._move((here[0], here[1], SAFE_Z_M), self._current_yaw(), guard=False)
         depth = self.true_insert_fraction(male_id, female_id)
