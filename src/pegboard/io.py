@@ -70,6 +70,10 @@ def load_model(path: Path, model: type[M]) -> M:
         raise InputError(f"{path}: {describe_validation_error(err)}") from None
 
 
+DEFAULT_FILE_MODE = 0o644
+"""Mode of a new output file (readable by everyone, as under the usual umask 022)."""
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` atomically (temp file in the same directory, fsync, rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -79,6 +83,8 @@ def atomic_write_text(path: Path, text: str) -> None:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        # mkstemp creates the file 0600; give it the mode a plain open() would (or keep the replaced file's).
+        os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else DEFAULT_FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
