@@ -32,6 +32,7 @@ import sys
 import time
 import tracemalloc
 from collections.abc import Callable
+from typing import TypeVar
 
 from pegboard.model import LocalPlan, Pair, Part, PartKind, Pose, Scene, Task, TaskMode
 from pegboard.planning.topo import TopoConfig, merge
@@ -105,32 +106,33 @@ def tiled_scene(n_pairs: int, *, held: bool, seed: int = BASE_SEED) -> tuple[Sce
     return scene, plans
 
 
+T = TypeVar("T")
+
 KAHN = TopoConfig(cross=False, prune=False, staged=False, protect_initial=False, planner="kahn")
 """The graph-only baseline: no token reasoning, no pruning, one FIFO Kahn sort."""
 
 
-def _best_of(fn: Callable[[], object]) -> float:
+def _best_of(fn: Callable[[], T]) -> tuple[float, T]:
+    """Best wall time of :data:`REPEATS` calls, and the last call's value."""
     best = float("inf")
     for _ in range(REPEATS):
         start = time.perf_counter()
-        fn()
+        value = fn()
         best = min(best, time.perf_counter() - start)
-    return best
+    return best, value
 
 
 def measure(scene: Scene, plans: list[LocalPlan]) -> dict[str, object]:
     """Best-of times (TOPO and both baselines), tracemalloc peak, graph sizes and the dry-run verdict."""
     s0, kinds = initial_state(scene), part_kinds(scene)
-    result = merge(plans, s0, kinds, scene.id)
-    best = _best_of(lambda: merge(plans, s0, kinds, scene.id))
+    best, result = _best_of(lambda: merge(plans, s0, kinds, scene.id))
     concat = [step for lp in plans for step in lp.topological_order()]
-    concat_s = _best_of(lambda: dry_run(scene, concat))
-    kahn_s = _best_of(lambda: merge(plans, s0, kinds, scene.id, KAHN))
+    concat_s, concat_report = _best_of(lambda: dry_run(scene, concat))
+    kahn_s, _ = _best_of(lambda: merge(plans, s0, kinds, scene.id, KAHN))
     tracemalloc.start()
     merge(plans, s0, kinds, scene.id)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    assert result is not None
     report = dry_run(scene, [s.step for s in result.plan.steps])
     return {
         "pairs": len(plans),
@@ -145,7 +147,7 @@ def measure(scene: Scene, plans: list[LocalPlan]) -> dict[str, object]:
         "kahn_ms": round(1000 * kahn_s, 2),
         "ratio_vs_concat": round(best / concat_s, 2),
         "ratio_vs_kahn": round(best / kahn_s, 2),
-        "concat_executable": dry_run(scene, concat).executable,
+        "concat_executable": concat_report.executable,
         "peak_mib": round(peak / 2**20, 3),
         "executable": report.executable,
     }

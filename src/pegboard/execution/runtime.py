@@ -71,6 +71,11 @@ class FTSample:
         """|F| in N."""
         return math.sqrt(sum(f * f for f in self.force))
 
+    @property
+    def torque_norm(self) -> float:
+        """|T| in N m."""
+        return math.sqrt(sum(t * t for t in self.torque))
+
 
 @dataclass
 class CellRuntime:
@@ -143,8 +148,7 @@ class CellRuntime:
     def within_limits(self, sample: FTSample | None = None) -> bool:
         """Whether a sample (default: the latest) is inside the force and torque safety thresholds."""
         sample = sample or self.ft()
-        torque = math.sqrt(sum(x * x for x in sample.torque))
-        return sample.force_norm <= self.safety_force_n and torque <= self.safety_torque_nm
+        return sample.force_norm <= self.safety_force_n and sample.torque_norm <= self.safety_torque_nm
 
     # ----------------------------------------------------------------- gripper
     def grip(self, close: bool, opening_m: float = 2 * FINGER_HALF_STROKE_M) -> None:
@@ -184,8 +188,7 @@ class CellRuntime:
             raise SimulationError(f"simulation diverged at t={d.time:.3f} s (non-finite or runaway state)")
         sample = self._sample()
         if self.overload is None and not self.within_limits(sample):
-            torque = math.sqrt(sum(x * x for x in sample.torque))
-            self.overload = (f"F/T limit exceeded: |F|={sample.force_norm:.1f} N, |T|={torque:.2f} N m "
+            self.overload = (f"F/T limit exceeded: |F|={sample.force_norm:.1f} N, |T|={sample.torque_norm:.2f} N m "
                              f"at t={d.time:.2f} s")
             self.segment = None
             self.controller.hold_current(d)

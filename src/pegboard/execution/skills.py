@@ -60,6 +60,8 @@ SPIRAL_MAX_RADIUS_M = 0.010
 SPIRAL_PITCH_M = 0.0004
 """Radial advance per turn; under twice the 0.25 mm radial clearance, so the path passes every capture zone."""
 SPIRAL_SPEED_M_S = 0.012
+SPIRAL_GROWTH_M_PER_RAD = SPIRAL_PITCH_M / (2 * math.pi)
+"""b of the Archimedean spiral r = b theta."""
 SPIRAL_MAX_DURATION_S = math.pi * SPIRAL_MAX_RADIUS_M**2 / (SPIRAL_PITCH_M * SPIRAL_SPEED_M_S)
 """Time a full spiral to the maximum radius takes (path length pi R^2 / pitch at constant speed), ~65 s."""
 CAPTURE_DROP_M = 0.0015
@@ -184,11 +186,15 @@ class Skills:
             return self.runtime.overload or "motion interrupted"
         return None
 
+    @staticmethod
+    def _opening_around(h: PartHandle) -> float:
+        """Finger opening just clear of a part: its grasp width plus the pre-grasp margin, within the stroke."""
+        return min(h.geometry.grasp_width_m + PREGRASP_MARGIN_M, 2 * FINGER_HALF_STROKE_M)
+
     def _let_go(self, held: PartHandle) -> None:
         """Open the fingers just clear of the held part, as before the grasp: opened fully (85 mm), they would
         sweep over the neighbours of a part set down low (a gear at the foot of its shaft) and knock them over."""
-        self.runtime.grip(close=False, opening_m=min(held.geometry.grasp_width_m + PREGRASP_MARGIN_M,
-                                                     2 * FINGER_HALF_STROKE_M))
+        self.runtime.grip(close=False, opening_m=self._opening_around(held))
 
     def _grasp_ok(self) -> bool:
         # gOBJ stays set while the fingers hold; a brief transient while moving is tolerated by the stall test.
@@ -319,7 +325,7 @@ class Skills:
         width = h.geometry.grasp_width_m
         if width > 2 * FINGER_HALF_STROKE_M - 0.004:
             return failure(f"pick: {part_id} is {width * 1000:.0f} mm wide, beyond the gripper's stroke")
-        pregrasp = min(width + PREGRASP_MARGIN_M, 2 * FINGER_HALF_STROKE_M)
+        pregrasp = self._opening_around(h)
         yaw = self._grasp_yaw(h, loc.yaw_deg, loc.x_m, loc.y_m, pregrasp)
         for attempt in range(1, PICK_RETRIES + 1):
             self.runtime.grip(close=False, opening_m=pregrasp)
@@ -470,7 +476,7 @@ class Skills:
             false_captures = 0
             while True:
                 captured, theta = yield from self._spiral(start[:2], contact_z, yaw, theta)
-                detail["spiral_radius_mm"] = SPIRAL_PITCH_M / (2 * math.pi) * theta * 1000
+                detail["spiral_radius_mm"] = SPIRAL_GROWTH_M_PER_RAD * theta * 1000
                 if rt.overload:
                     return failure(rt.overload, **detail)
                 if not captured:
@@ -533,7 +539,7 @@ class Skills:
         rt.set_stiffness(SPIRAL_STIFFNESS)
         kz = SPIRAL_STIFFNESS[2]
         z_cmd = contact_z - PUSH_FORCE_N / kz
-        b = SPIRAL_PITCH_M / (2 * math.pi)
+        b = SPIRAL_GROWTH_M_PER_RAD
         dt = 0.001
         r = b * theta
         while r < SPIRAL_MAX_RADIUS_M:

@@ -143,7 +143,13 @@ def run_trial(trial: Trial, planner: Callable[[Scene], GlobalPlan] = global_plan
     return TrialRecord(result=row, skill_runs=runs, real_time_factor=trace.real_time_factor), trace
 
 
-def _load_record(path: Path) -> TrialRecord | None:
+def _read_record(run_dir: Path | None, trial: Trial) -> TrialRecord | None:
+    """The finished record of ``trial`` in ``run_dir``, or None (no run dir, not run yet, or unreadable)."""
+    if run_dir is None:
+        return None
+    path = run_dir / f"{trial.scene.id}.json"
+    if not path.exists():
+        return None
     try:
         return TrialRecord.model_validate_json(path.read_text(encoding="utf-8"))
     except (OSError, ValidationError):
@@ -166,35 +172,24 @@ def run_trials(trials: Iterable[Trial], planner: Callable[[Scene], GlobalPlan] =
     trials = list(trials)
     if run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
-    records: dict[str, TrialRecord] = {}
+    ran: dict[str, TrialRecord] = {}
     traces: list[ExecutionTrace] = []
     for k, trial in enumerate(trials):
-        path = run_dir / f"{trial.scene.id}.json" if run_dir is not None else None
-        done = _load_record(path) if path is not None and path.exists() else None
-        if done is not None:
-            records[trial.scene.id] = done
-            continue
-        if k % count != index:
+        if k % count != index or _read_record(run_dir, trial) is not None:
             continue
         record, trace = run_trial(trial, planner, options)
         if trace is not None:
             traces.append(trace)
-        if path is not None:
-            atomic_write_text(path, record.model_dump_json(indent=1) + "\n")
-        records[trial.scene.id] = record
+        if run_dir is not None:
+            atomic_write_text(run_dir / f"{trial.scene.id}.json", record.model_dump_json(indent=1) + "\n")
+        ran[trial.scene.id] = record
         if on_trial is not None:
             on_trial(record)
         logger.info("trial %s: %s (%s)", trial.scene.id, "success" if record.result.success else "failure",
                     record.result.cause)
-    if run_dir is not None:  # pick up what other shards finished meanwhile
-        for trial in trials:
-            path = run_dir / f"{trial.scene.id}.json"
-            if trial.scene.id not in records and path.exists():
-                late = _load_record(path)
-                if late is not None:
-                    records[trial.scene.id] = late
-    ordered = [records[t.scene.id] for t in trials if t.scene.id in records]
-    return report_from_records(ordered), traces
+    # Records are read at the end, so the report includes what other shards finished meanwhile.
+    found = [ran.get(t.scene.id) or _read_record(run_dir, t) for t in trials]
+    return report_from_records(r for r in found if r is not None), traces
 
 
 def report_from_records(records: Iterable[TrialRecord]) -> TrialReport:

@@ -189,14 +189,7 @@ def provider_effects(graph: GlobalGraph, u: str, deltas: dict[str, frozenset[Lit
 
 def _internal_ancestors(graph: GlobalGraph, v: str) -> list[str]:
     """Every node of v's pair that reaches v through internal edges (v excluded), in rank order."""
-    seen: set[str] = set()
-    stack = [v]
-    while stack:
-        for u in graph.internal_preds(stack.pop()):
-            if u not in seen:
-                seen.add(u)
-                stack.append(u)
-    return graph.ordered(seen)
+    return graph.ordered(_ancestors(graph, v) - {v})
 
 
 def prune_redundancy(graph: GlobalGraph, deltas: dict[str, frozenset[Literal]]) -> Pruning:
@@ -246,7 +239,7 @@ def prune_redundancy(graph: GlobalGraph, deltas: dict[str, frozenset[Literal]]) 
                 graph.remove_edge(u, w)
                 result.removed_edges.append((u, w))
                 for p in graph.internal_preds(u):
-                    if not graph.reachable_internally(p, w):
+                    if not graph.reachable(p, w, internal=True):
                         graph.add_edge(p, w)
                         result.bypass_edges.append((p, w))
     terminals = set(graph.terminal.values())
@@ -290,22 +283,10 @@ def protect_initial_links(graph: GlobalGraph, deltas: dict[str, frozenset[Litera
             for x in destroyers[atom]:
                 if graph.nodes[x].pair_id == node.pair_id or x in graph.succ[y]:
                     continue
-                if _reaches(graph, x, y):
+                if graph.reachable(x, y):
                     result.rejected.append((y, x))
                     continue
                 graph.add_edge(y, x)
                 result.edges.append((y, x))
     return result
 
-
-def _reaches(graph: GlobalGraph, src: str, dst: str) -> bool:
-    """Whether dst is reachable from src over all edges."""
-    stack, seen = [src], {src}
-    while stack:
-        for nxt in graph.succ[stack.pop()]:
-            if nxt == dst:
-                return True
-            if nxt not in seen:
-                seen.add(nxt)
-                stack.append(nxt)
-    return False

@@ -138,15 +138,15 @@ class GlobalGraph:
         rank = self._rank
         return sorted(gids, key=rank.__getitem__)
 
-    def reachable_internally(self, src: str, dst: str) -> bool:
-        """Whether dst is reachable from src through edges inside src's pair (iterative DFS)."""
+    def reachable(self, src: str, dst: str, *, internal: bool = False) -> bool:
+        """Whether dst is reachable from src (iterative DFS); ``internal`` keeps to edges inside src's pair."""
         if src == dst:
             return True
         pair = self.nodes[src].pair_id
         stack, seen = [src], {src}
         while stack:
             for nxt in self.succ[stack.pop()]:
-                if self.nodes[nxt].pair_id != pair:
+                if internal and self.nodes[nxt].pair_id != pair:
                     continue
                 if nxt == dst:
                     return True
