@@ -22,6 +22,7 @@ from typing import Any, Protocol, TypeVar
 
 from pydantic import BaseModel
 
+from pegboard.evaluation.association import associate, translate_global_plan
 from pegboard.evaluation.cache import StageCache, cache_key
 from pegboard.io import write_model
 from pegboard.model import CheckReport, GlobalPlan, LocalPlanSet, Observation, Scene
@@ -164,6 +165,10 @@ class Pipeline:
     def run(self, scene: Scene, *, instruction: str | None = None, run_dir: Path | None = None) -> SceneResult:
         """Run P, D, S, T on one scene and dry-run the global plan on the true scene.
 
+        The global plan names instance ids; it is translated to scene part ids through
+        :func:`~pegboard.evaluation.association.associate` before the dry run (the written ``global_plan.json``
+        keeps the instance ids the planner used).
+
         A TOPO failure (e.g. a cycle) is recorded as the result's ``error``, not raised.
         """
         task = instruction or scene.task.instruction
@@ -184,7 +189,8 @@ class Pipeline:
         error: str | None = None
         try:
             plan = self._cached("T", GlobalPlan, [aug, obs], lambda: topo(aug, obs, **cfg.topo.options), t, r)
-            report = check_global_plan(scene, plan)
+            # The plan speaks perception's instance ids; the dry run acts on the truth, so associate first.
+            report = check_global_plan(scene, translate_global_plan(plan, associate(obs, scene)))
         except PipelineError as err:
             error = str(err)
         if run_dir is not None:

@@ -8,13 +8,23 @@ Noise model. For each instance and semantic group the true label gets logit ``m`
 logit 0, where the margin ``m ~ Normal(mu, sigma)``. ``mu`` is the paper's Table IV "GT-signed margin" and
 ``sigma`` is chosen so that ``P(m > 0)`` equals the Table IV accuracy (for two labels, the argmax is right
 exactly when the margin is positive). Probabilities are the group softmax of these logits, and the logits are
-kept for ablation A3.2. Poses get millimetre-level Gaussian noise; sizes a fraction of a millimetre.
+kept for ablation A3.2. Poses get millimetre-level Gaussian noise; sizes (stub widths of hub gears included)
+a fraction of a millimetre.
+
+Identity and relations belong to perception. The stand-in never copies the scene's part ids, order or
+relations: instances are listed in raster order of their noisy box centre in the overview image (row band,
+then column) and named ``obj_00``, ``obj_01``, ... in that order. ``rests_on`` and ``mounted_on`` are derived
+from the noisy geometry it "sees" (footprints from the boxes, bottoms from the poses, tops from depth) by
+:func:`derive_relations`, and each derived relation is then missed at a documented rate
+(:func:`relation_miss_rate`: one minus the profile's visibility accuracy for resting relations, one minus
+its gear_shaft_exist accuracy for mounts), so that relation errors are perception errors of a known size.
 """
 
 from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from statistics import NormalDist
 
@@ -41,6 +51,19 @@ YAW_NOISE_DEG = 1.0
 SIZE_NOISE_MM = 0.15
 ACCURACY_CAP = 0.9995
 """Accuracy 1.000 in Table IV is read as 'no error in the sample'; we cap it to get a finite sigma."""
+
+DEPTH_NOISE_MM = 1.0
+"""Standard deviation of a part's top height measured from the overview depth image."""
+ROW_BAND_PX = 24.0
+"""Height of one raster row band (pixels) when instances are ordered by box centre: row band, then column."""
+INSTANCE_ID_FORMAT = "obj_{:02d}"
+"""Instance ids, numbered in perception's own (raster) order."""
+REST_Z_TOLERANCE_MM = 5.0
+"""A part rests on another when its bottom is within this of the other's top (noise is ~1.4 mm per side)."""
+MOUNT_CONCENTRIC_MM = 5.0
+"""A gear is seen mounted on a shaft or hub gear when their centres are within this in XY."""
+MOUNT_SEAT_MARGIN_MM = 3.0
+"""...and when the gear's bottom sits at least this far below the carrier's top (its bore encloses the carrier)."""
 
 # A fixed overview camera for bounding boxes: 640x480 pinhole looking straight down at the workspace.
 _CAM_X_M, _CAM_Y_M, _CAM_Z_M = 0.30, 0.0, 0.75
@@ -127,73 +150,146 @@ def true_labels(scene: Scene, part: Part) -> dict[str, str]:
     return labels
 
 
-def _box(part: Part, rng: np.random.Generator) -> tuple[float, float, float, float]:
-    """Project the part's footprint into the overview camera (a square box around its centre)."""
+def box_px(part: Part, rng: np.random.Generator | None = None) -> tuple[float, float, float, float]:
+    """Project the part's footprint into the overview camera (a square box around its centre), optionally with
+    half a pixel of noise on its size."""
     depth = max(0.05, _CAM_Z_M - part.pose.z_m)
     u = _CX_PX + _FOCAL_PX * (part.pose.y_m - _CAM_Y_M) / depth
     v = _CY_PX + _FOCAL_PX * (part.pose.x_m - _CAM_X_M) / depth
     width_mm = CATALOGUE[part.catalogue_id].footprint_mm if part.catalogue_id in CATALOGUE else part.nominal_mm
-    half = 0.5 * _FOCAL_PX * width_mm / 1000.0 / depth + float(rng.normal(0.0, 0.5))
+    half = 0.5 * _FOCAL_PX * width_mm / 1000.0 / depth + (float(rng.normal(0.0, 0.5)) if rng is not None else 0.0)
     return (round(u - half, 1), round(v - half, 1), round(u + half, 1), round(v + half, 1))
+
+
+def relation_miss_rate(profile: str, relation: str) -> float:
+    """Probability that the stand-in misses a relation it derived from geometry.
+
+    A missed ``rests_on`` is the same event as the visibility group calling a covered part visible, so its rate
+    is one minus the profile's visibility accuracy (Table IV: 0.5 % fine-tuned, 13.7 % pretrained). A missed
+    ``mounted_on`` is not seeing the carrier under the gear: one minus the gear_shaft_exist accuracy.
+    """
+    group = {"rests_on": "visibility", "mounted_on": "gear_shaft_exist"}[relation]
+    return 1.0 - PROFILES[profile][group].accuracy
+
+
+@dataclass(frozen=True)
+class SeenPart:
+    """What the stand-in's geometry layer sees of one part: category, noisy centre, footprint, bottom and top."""
+
+    category: Category
+    x_mm: float
+    y_mm: float
+    half_width_mm: float
+    bottom_mm: float
+    top_mm: float
+    held: bool
+
+
+def derive_relations(seen: Sequence[SeenPart]) -> tuple[list[int | None], list[int | None]]:
+    """``rests_on`` and ``mounted_on`` (as indices into ``seen``) from geometry alone.
+
+    A gear is *mounted* on a peg-like carrier (shaft) or another gear (hub stub) whose centre is within
+    :data:`MOUNT_CONCENTRIC_MM` and whose top is above the gear's bottom by :data:`MOUNT_SEAT_MARGIN_MM`. A
+    peg or gear that is not mounted *rests* on the part whose footprint its own overlaps and whose top is
+    nearest its bottom, within :data:`REST_Z_TOLERANCE_MM`. Parts in the gripper rest on nothing.
+    """
+    rests: list[int | None] = [None] * len(seen)
+    mounts: list[int | None] = [None] * len(seen)
+    for i, a in enumerate(seen):
+        if a.held or a.category not in (Category.PEG, Category.GEAR):
+            continue
+        best_mount: tuple[float, int] | None = None
+        best_rest: tuple[float, float, int] | None = None
+        for j, b in enumerate(seen):
+            if j == i or b.held or b.category is Category.GRIPPER:
+                continue
+            dxy = math.hypot(a.x_mm - b.x_mm, a.y_mm - b.y_mm)
+            if (
+                a.category is Category.GEAR
+                and b.category in (Category.PEG, Category.GEAR)
+                and dxy <= MOUNT_CONCENTRIC_MM
+                and a.bottom_mm < b.top_mm - MOUNT_SEAT_MARGIN_MM
+                and a.bottom_mm > b.bottom_mm
+                and (best_mount is None or dxy < best_mount[0])
+            ):
+                best_mount = (dxy, j)
+            gap = abs(a.bottom_mm - b.top_mm)
+            if dxy < a.half_width_mm + b.half_width_mm and gap <= REST_Z_TOLERANCE_MM:
+                key = (gap, dxy, j)
+                if best_rest is None or key < best_rest:
+                    best_rest = key
+        if best_mount is not None:
+            mounts[i] = best_mount[1]
+        elif best_rest is not None:
+            rests[i] = best_rest[2]
+    return rests, mounts
+
+
+@dataclass(frozen=True)
+class _Draft:
+    """One instance before perception has ordered and named it."""
+
+    part: Part
+    instance: Instance
+    seen: SeenPart
 
 
 @dataclass(frozen=True)
 class NoisyTruthPerception:
-    """Perception stand-in ``noisy-truth``: truth plus calibrated noise, deterministic per (seed, scene)."""
+    """Perception stand-in ``noisy-truth``: truth plus calibrated noise, deterministic per (seed, scene).
+
+    ``rests_miss_rate`` and ``mount_miss_rate`` override the profile's relation miss rates (see
+    :func:`relation_miss_rate`); None uses the profile's.
+    """
 
     profile: str = "finetuned"
     seed: int = 0
+    rests_miss_rate: float | None = None
+    mount_miss_rate: float | None = None
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
             raise ValueError(f"unknown noise profile {self.profile!r}; known: {', '.join(PROFILES)}")
+        for name in ("rests_miss_rate", "mount_miss_rate"):
+            rate = getattr(self, name)
+            if rate is not None and not 0.0 <= rate <= 1.0:
+                raise ValueError(f"{name} must be a probability in [0, 1], got {rate}")
+
+    @property
+    def miss_rates(self) -> tuple[float, float]:
+        """(rests_on, mounted_on) miss probabilities in force."""
+        rest = self.rests_miss_rate if self.rests_miss_rate is not None else relation_miss_rate(self.profile, "rests_on")
+        mount = (
+            self.mount_miss_rate if self.mount_miss_rate is not None else relation_miss_rate(self.profile, "mounted_on")
+        )
+        return rest, mount
 
     def observe(self, scene: Scene) -> Observation:
-        """Produce the Observation of ``scene``."""
+        """Produce the Observation of ``scene`` (perception's own ids, order and relations)."""
         rng = np.random.default_rng([self.seed, zlib.crc32(scene.id.encode())])
-        noise = PROFILES[self.profile]
+        drafts = [self._draft(scene, part, rng) for part in scene.parts]
+        order = sorted(range(len(drafts)), key=lambda k: _raster_key(drafts[k].instance.box_px))
+        drafts = [drafts[k] for k in order]
+        ids = [INSTANCE_ID_FORMAT.format(n) for n in range(len(drafts))]
+        rests, mounts = derive_relations([d.seen for d in drafts])
+        # Separate stream for relation misses, so that the group noise above stays exactly as calibrated.
+        miss_rng = np.random.default_rng([self.seed, zlib.crc32(scene.id.encode()), 1])
+        rest_miss, mount_miss = self.miss_rates
         instances: list[Instance] = []
-        for part in scene.parts:
-            category = category_of(part)
-            truth = true_labels(scene, part)
-            groups: dict[str, dict[str, float]] = {}
-            logits: dict[str, dict[str, float]] = {}
-            for name, label in truth.items():
-                group = SEMANTIC_GROUPS[name]
-                model = noise["identity" if group.kind == "identity" else name]
-                margin = float(rng.normal(model.margin, model.sigma))
-                z = {lab: (margin if lab == label else 0.0) + float(rng.normal(0.0, 0.05)) for lab in group.labels}
-                top = max(z.values())
-                expz = {lab: math.exp(v - top) for lab, v in z.items()}
-                total = sum(expz.values())
-                groups[name] = {lab: round(e / total, 6) for lab, e in expz.items()}
-                # Re-normalise after rounding so the stored distribution sums to 1 within tolerance.
-                drift = 1.0 - sum(groups[name].values())
-                first = group.labels[0]
-                groups[name][first] = round(groups[name][first] + drift, 6)
-                logits[name] = {lab: round(v, 4) for lab, v in z.items()}
-            pose = Pose(
-                x_m=round(part.pose.x_m + float(rng.normal(0, POSITION_NOISE_M)), 4),
-                y_m=round(part.pose.y_m + float(rng.normal(0, POSITION_NOISE_M)), 4),
-                z_m=round(part.pose.z_m + float(rng.normal(0, POSITION_NOISE_M)), 4),
-                yaw_deg=round(part.pose.yaw_deg + float(rng.normal(0, YAW_NOISE_DEG)), 1),
-            )
-            size = None
-            if part.kind is not PartKind.GRIPPER:
-                size = round(part.nominal_mm + float(rng.normal(0, SIZE_NOISE_MM)), 2)
+        for k, draft in enumerate(drafts):
+            rest = rests[k]
+            mount = mounts[k]
+            if rest is not None and float(miss_rng.random()) < rest_miss:
+                rest = None
+            if mount is not None and float(miss_rng.random()) < mount_miss:
+                mount = None
             instances.append(
-                Instance(
-                    id=part.id,
-                    category=category,
-                    category_prior={category: 1.0},
-                    box_px=_box(part, rng),
-                    pose=pose,
-                    size_mm=size,
-                    stub_mm=part.stub_mm,
-                    groups=groups,
-                    logits=logits,
-                    rests_on=part.rests_on,
-                    mounted_on=part.mounted_on,
+                draft.instance.model_copy(
+                    update={
+                        "id": ids[k],
+                        "rests_on": ids[rest] if rest is not None else None,
+                        "mounted_on": ids[mount] if mount is not None else None,
+                    }
                 )
             )
         return Observation(
@@ -202,3 +298,68 @@ class NoisyTruthPerception:
             seed=self.seed,
             instances=instances,
         )
+
+    def _draft(self, scene: Scene, part: Part, rng: np.random.Generator) -> _Draft:
+        noise = PROFILES[self.profile]
+        category = category_of(part)
+        truth = true_labels(scene, part)
+        groups: dict[str, dict[str, float]] = {}
+        logits: dict[str, dict[str, float]] = {}
+        for name, label in truth.items():
+            group = SEMANTIC_GROUPS[name]
+            model = noise["identity" if group.kind == "identity" else name]
+            margin = float(rng.normal(model.margin, model.sigma))
+            z = {lab: (margin if lab == label else 0.0) + float(rng.normal(0.0, 0.05)) for lab in group.labels}
+            top = max(z.values())
+            expz = {lab: math.exp(v - top) for lab, v in z.items()}
+            total = sum(expz.values())
+            groups[name] = {lab: round(e / total, 6) for lab, e in expz.items()}
+            # Re-normalise after rounding so the stored distribution sums to 1 within tolerance.
+            drift = 1.0 - sum(groups[name].values())
+            first = group.labels[0]
+            groups[name][first] = round(groups[name][first] + drift, 6)
+            logits[name] = {lab: round(v, 4) for lab, v in z.items()}
+        pose = Pose(
+            x_m=round(part.pose.x_m + float(rng.normal(0, POSITION_NOISE_M)), 4),
+            y_m=round(part.pose.y_m + float(rng.normal(0, POSITION_NOISE_M)), 4),
+            z_m=round(part.pose.z_m + float(rng.normal(0, POSITION_NOISE_M)), 4),
+            yaw_deg=round(part.pose.yaw_deg + float(rng.normal(0, YAW_NOISE_DEG)), 1),
+        )
+        size = None
+        if part.kind is not PartKind.GRIPPER:
+            size = round(part.nominal_mm + float(rng.normal(0, SIZE_NOISE_MM)), 2)
+        box = box_px(part, rng)
+        stub = None
+        if part.stub_mm is not None:
+            stub = round(max(0.1, part.stub_mm + float(rng.normal(0, SIZE_NOISE_MM))), 2)
+        height_mm = CATALOGUE[part.catalogue_id].height_mm if part.catalogue_id in CATALOGUE else 0.0
+        depth = max(0.05, _CAM_Z_M - part.pose.z_m)
+        half_width_mm = 0.5 * (box[2] - box[0]) * depth / _FOCAL_PX * 1000.0
+        seen = SeenPart(
+            category=category,
+            x_mm=pose.x_m * 1000.0,
+            y_mm=pose.y_m * 1000.0,
+            half_width_mm=half_width_mm,
+            bottom_mm=pose.z_m * 1000.0,
+            top_mm=part.pose.z_m * 1000.0 + height_mm + float(rng.normal(0.0, DEPTH_NOISE_MM)),
+            held=part.in_gripper or part.kind is PartKind.GRIPPER,
+        )
+        instance = Instance(
+            id="unnamed",
+            category=category,
+            category_prior={category: 1.0},
+            box_px=box,
+            pose=pose,
+            size_mm=size,
+            stub_mm=stub,
+            groups=groups,
+            logits=logits,
+        )
+        return _Draft(part, instance, seen)
+
+
+def _raster_key(box: tuple[float, float, float, float]) -> tuple[int, float, float]:
+    """Raster order of a box centre in the image: row band, then column (then row, for exact ties)."""
+    u = 0.5 * (box[0] + box[2])
+    v = 0.5 * (box[1] + box[3])
+    return (int(v // ROW_BAND_PX), u, v)
