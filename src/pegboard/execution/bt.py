@@ -4,20 +4,24 @@ Each plan step becomes::
 
     Retry "<gid>" (1 + re-entries)
       Selector (memory)
-        SimTimeout (simulated seconds)
+        SimTimeout (the skill's registered simulated-time budget)
           Parallel (success on the attempt; any failure fails it)
             ForceMonitor                      -> FAILURE on an F/T safety stop
             Sequence "attempt" (memory)
-              Preconditions(step)             -> derived from ACTION_TABLE
-              Skill(step)
+              [Repair(step)]                  -> only with repair=True: explicit, counted
+              Preconditions(step)             -> derived from ACTION_TABLE, on the believed state
+              Skill(step)                     -> the skill registered for the step's action
         Sequence "recover" (memory)
-          Recovery                            -> lift, retreat to observation pose, reset gripper
+          SimTimeout(Recovery)                -> lift, retreat to observation pose, reset gripper
           Failure                             -> so Retry re-enters the step
 
-under one root ``Sequence``. Preconditions are the action table's, grounded on the executor's symbolic
-belief (:func:`pegboard.world.actions.ground`); a missing precondition that some action's *effect* provides for
-the same part (``localized(x)`` by localize, ``holding(x)`` by pick) is repaired by running that action
-first, found by searching the table's add lists, so nothing about action semantics is restated here.
+under one root ``Sequence``. The skills come from :data:`pegboard.execution.skills.REGISTRY` (action,
+timeout, failure causes); nothing about dispatch or budgets is restated here. Preconditions are the action
+table's, grounded on the executor's symbolic *belief*: it starts from what perception reported
+(:func:`pegboard.world.perceived_state`), takes the action table's effects when a skill succeeds, and after
+a failure takes the gripper and localization facts the skills sensed. A step whose preconditions fail on
+that belief fails (then recovery and re-entry). Nothing repairs the plan unless the explicit, named
+:class:`RepairNode` is compiled in (``repair=True``, off by default), and every step it inserts is counted.
 
 py_trees' own ``Timeout`` uses wall-clock time; :class:`SimTimeout` measures simulated time.
 """
@@ -27,31 +31,38 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
+from enum import Enum
 
 import py_trees
 from py_trees.common import ParallelPolicy, Status
 
-from pegboard.execution.skills import SPIRAL_MAX_DURATION_S, Belief, SkillResult, Skills, failure, success
-from pegboard.model import ActionName, GlobalPlan, GlobalStep, PartKind, PlanStep, Scene
+from pegboard.execution.skills import RECOVERY, Belief, SkillResult, Skills, skill_spec, success
+from pegboard.execution.skills.base import failure
+from pegboard.model import ActionName, GlobalPlan, GlobalStep, Observation, PartKind, PlanStep
 from pegboard.model.trace import StepOutcome, StepStatus
 from pegboard.world.actions import ACTION_TABLE, GroundingError, RoleSource, ground
-from pegboard.world.state import initial_state, part_kinds
+from pegboard.world.perceived import perceived_kinds, perceived_state
 from pegboard.world.tokens import State, Token
 
 logger = logging.getLogger(__name__)
 
 MAX_REENTRIES = 2
 """How many times a failed step is re-entered after recovery."""
-STEP_TIMEOUT_S: dict[ActionName, float] = {
-    ActionName.LOCALIZE: 45.0,
-    ActionName.PICK: 45.0,
-    ActionName.INSERT: SPIRAL_MAX_DURATION_S + 45.0,
-    ActionName.RELEASE: 30.0,
-    ActionName.REMOVE: 90.0,
-    ActionName.ALIGN: 20.0,
-}
-"""Simulated-time budget of one attempt of each action (insert: a full 10 mm spiral plus approach, push, retreat)."""
 MAX_REPAIR_DEPTH = 3
+
+
+class StepFailure(str, Enum):
+    """Why a step failed in the tree itself (rather than in its skill)."""
+
+    GROUNDING = "grounding"
+    PRECONDITION_UNMET = "precondition_unmet"
+    REPAIR_FAILED = "repair_failed"
+    INTERRUPTED = "interrupted"
+
+
+def step_timeout_s(action: ActionName) -> float:
+    """Simulated-time budget of one attempt of ``action`` (from the skill registry)."""
+    return skill_spec(action).timeout_s
 
 
 class SimTimeout(py_trees.decorators.Decorator):
@@ -80,28 +91,34 @@ class SimTimeout(py_trees.decorators.Decorator):
 
 @dataclass
 class ExecutionContext:
-    """Everything the tree's behaviours act on during one trial (no global state)."""
+    """Everything the tree's behaviours act on during one trial (no global state, no simulator truth)."""
 
-    scene: Scene
     skills: Skills
     symbolic: State
+    """The believed symbolic state."""
     kinds: dict[str, PartKind]
+    """Instance id -> perceived kind, for grounding plan steps."""
+    repair: bool = False
+    """Whether the explicit repair node is compiled in."""
     outcomes: dict[str, StepOutcome] = field(default_factory=dict)
     recoveries: int = 0
-    last_failure: tuple[str, str] | None = None
-    """(gid, cause) of the most recent failure."""
+    repairs: int = 0
+    """Steps the repair node inserted."""
+    last_failure: tuple[str, str, str | None] | None = None
+    """(gid, cause, cause code) of the most recent failure."""
 
     def clock(self) -> float:
         """Simulated time."""
-        return self.skills.runtime.cell.time
+        return self.skills.robot.time
 
     @classmethod
-    def create(cls, scene: Scene, skills: Skills) -> ExecutionContext:
-        """A context starting from the scene's true initial symbolic state."""
-        return cls(scene=scene, skills=skills, symbolic=initial_state(scene), kinds=part_kinds(scene))
+    def from_observation(cls, observation: Observation, skills: Skills, *, repair: bool = False) -> ExecutionContext:
+        """A context whose symbolic belief starts from what perception reported."""
+        return cls(skills=skills, symbolic=perceived_state(observation), kinds=perceived_kinds(observation),
+                   repair=repair)
 
     def sync_from_belief(self) -> None:
-        """After a failure, make the symbolic gripper and localization tokens agree with the robot's belief."""
+        """After a failure, make the symbolic gripper and localization tokens agree with what the skills sensed."""
         belief: Belief = self.skills.belief
         keep = {t for t in self.symbolic if t.key not in ("holding", "gripper_free", "localized")}
         keep |= {Token("localized", (p,)) for p in belief.localized}
@@ -119,6 +136,7 @@ def repair_step(token: Token, ctx: ExecutionContext) -> PlanStep | None:
     """An action whose effect adds ``token`` for the token's own part, as a step on that part (or None).
 
     Found by scanning the action table's add lists for a template whose only role is the action's target.
+    Used only by :class:`RepairNode`.
     """
     if len(token.args) != 1:
         return None
@@ -139,24 +157,9 @@ def repair_step(token: Token, ctx: ExecutionContext) -> PlanStep | None:
     return None
 
 
-def run_step(ctx: ExecutionContext, step: PlanStep, depth: int = 0) -> Generator[None, None, SkillResult]:
-    """Repair repairable missing preconditions, check the rest, run the skill, apply its effects."""
-    try:
-        missing = missing_preconditions(ctx, step)
-    except GroundingError as err:
-        return failure(f"cannot ground {step.describe()}: {err}")
-    for token in list(missing):
-        fix = repair_step(token, ctx) if depth < MAX_REPAIR_DEPTH else None
-        if fix is None:
-            continue
-        logger.info("repairing %s before %s with %s", token, step.describe(), fix.describe())
-        result = yield from run_step(ctx, fix, depth + 1)
-        if not result.ok:
-            return failure(f"repair {fix.describe()} failed: {result.cause}")
-    missing = missing_preconditions(ctx, step)
-    if missing:
-        return failure(f"precondition unmet: {', '.join(map(str, missing))}")
-    result = yield from skill_for(ctx.skills, step)
+def run_step(ctx: ExecutionContext, step: PlanStep) -> Generator[None, None, SkillResult]:
+    """Run the step's registered skill; apply the action's effects on success, sensed facts on failure."""
+    result = yield from ctx.skills.run(step)
     if result.ok:
         ctx.symbolic = ground(step, ctx.symbolic, ctx.kinds).apply(ctx.symbolic)
     else:
@@ -164,22 +167,25 @@ def run_step(ctx: ExecutionContext, step: PlanStep, depth: int = 0) -> Generator
     return result
 
 
-def skill_for(skills: Skills, step: PlanStep) -> Generator[None, None, SkillResult]:
-    """The skill generator of a plan step."""
-    a = step.action
-    if a is ActionName.LOCALIZE:
-        return skills.localize(step.target)
-    if a is ActionName.PICK:
-        return skills.pick(step.target)
-    if a is ActionName.INSERT:
-        return skills.insert(step.target, str(step.params["into"]))
-    if a is ActionName.RELEASE:
-        return skills.release(step.target)
-    if a is ActionName.REMOVE:
-        return skills.remove(step.target, str(step.params["blocker"]))
-    if a is ActionName.ALIGN:
-        return skills.align(step.target)
-    raise ValueError(f"no skill for action {a.value}")
+def run_repairs(ctx: ExecutionContext, step: PlanStep, depth: int = 0) -> Generator[None, None, SkillResult]:
+    """Run, before ``step``, a step for each missing precondition some action's effect provides (counted)."""
+    try:
+        missing = missing_preconditions(ctx, step)
+    except GroundingError as err:
+        return failure(StepFailure.GROUNDING, f"cannot ground {step.describe()}: {err}")
+    for token in missing:
+        fix = repair_step(token, ctx) if depth < MAX_REPAIR_DEPTH else None
+        if fix is None:
+            continue
+        ctx.repairs += 1
+        logger.info("repairing %s before %s with %s", token, step.describe(), fix.describe())
+        inner = yield from run_repairs(ctx, fix, depth + 1)
+        if not inner.ok:
+            return inner
+        result = yield from run_step(ctx, fix)
+        if not result.ok:
+            return failure(StepFailure.REPAIR_FAILED, f"repair {fix.describe()} failed: {result.cause}")
+    return success()
 
 
 class _GeneratorBehaviour(py_trees.behaviour.Behaviour):
@@ -231,7 +237,7 @@ class _GeneratorBehaviour(py_trees.behaviour.Behaviour):
 
 
 class Preconditions(py_trees.behaviour.Behaviour):
-    """Checks the step's non-repairable action-table preconditions on the symbolic belief."""
+    """Checks the step's action-table preconditions on the believed symbolic state: FAILURE if any is false."""
 
     def __init__(self, step: GlobalStep, ctx: ExecutionContext | None) -> None:
         super().__init__(name=f"pre: {' '.join(str(t) for t in ACTION_TABLE[step.step.action].pre) or 'none'}")
@@ -239,22 +245,26 @@ class Preconditions(py_trees.behaviour.Behaviour):
         self.ctx = ctx
 
     def update(self) -> Status:
-        """SUCCESS when every missing precondition is one a repair action can provide."""
+        """SUCCESS when every precondition holds in the belief."""
         assert self.ctx is not None
         try:
             missing = missing_preconditions(self.ctx, self.step.step)
         except GroundingError as err:
-            self.feedback_message = str(err)
-            self.ctx.last_failure = (self.step.gid, str(err))
-            return Status.FAILURE
-        blocking = [t for t in missing if repair_step(t, self.ctx) is None]
-        if blocking:
-            cause = f"precondition unmet: {', '.join(map(str, blocking))}"
-            self.feedback_message = cause
-            self.ctx.last_failure = (self.step.gid, cause)
-            _outcome(self.ctx, self.step).cause = cause
-            return Status.FAILURE
+            return self._fail(str(err), StepFailure.GROUNDING)
+        if missing:
+            return self._fail(f"precondition unmet: {', '.join(map(str, missing))}", StepFailure.PRECONDITION_UNMET)
         return Status.SUCCESS
+
+    def _fail(self, cause: str, code: StepFailure) -> Status:
+        assert self.ctx is not None
+        self.feedback_message = cause
+        self.ctx.last_failure = (self.step.gid, cause, code.value)
+        out = _outcome(self.ctx, self.step)
+        out.attempts += 1
+        out.status = StepStatus.FAILURE
+        out.cause = cause
+        out.cause_code = code.value
+        return Status.FAILURE
 
 
 def _outcome(ctx: ExecutionContext, step: GlobalStep) -> StepOutcome:
@@ -264,8 +274,30 @@ def _outcome(ctx: ExecutionContext, step: GlobalStep) -> StepOutcome:
     return ctx.outcomes[step.gid]
 
 
+class RepairNode(_GeneratorBehaviour):
+    """Explicit, optional plan repair: before the step, run a step for each missing precondition that some
+    action's effect provides for the same part (localize, pick, align). Off by default; counted in the trace."""
+
+    def __init__(self, step: GlobalStep, ctx: ExecutionContext | None) -> None:
+        super().__init__(name=f"repair: missing preconditions of {step.step.describe()}", ctx=ctx)
+        self.step = step
+
+    def make(self) -> Generator[None, None, SkillResult]:
+        """Run the repairs of :func:`run_repairs`."""
+        assert self.ctx is not None
+        return run_repairs(self.ctx, self.step.step)
+
+    def on_result(self, result: SkillResult) -> None:
+        """Record a failed repair as the step's failure."""
+        assert self.ctx is not None
+        if not result.ok:
+            out = _outcome(self.ctx, self.step)
+            out.status, out.cause, out.cause_code = StepStatus.FAILURE, result.cause, result.code
+            self.ctx.last_failure = (self.step.gid, result.cause or "repair failed", result.code)
+
+
 class SkillNode(_GeneratorBehaviour):
-    """One plan step's skill (with precondition repair), recording its outcome."""
+    """One plan step's registered skill, recording its outcome."""
 
     def __init__(self, step: GlobalStep, ctx: ExecutionContext | None) -> None:
         super().__init__(name=step.step.describe(), ctx=ctx)
@@ -280,25 +312,27 @@ class SkillNode(_GeneratorBehaviour):
             out.sim_start_s = self.ctx.clock()
         return run_step(self.ctx, self.step.step)
 
-    def _finish(self, status: StepStatus, cause: str | None, detail: dict[str, float]) -> None:
+    def _finish(self, status: StepStatus, cause: str | None, code: str | None, detail: dict[str, float]) -> None:
         assert self.ctx is not None
         out = _outcome(self.ctx, self.step)
         out.status = status
         out.cause = cause
+        out.cause_code = code
         out.detail = {k: float(v) for k, v in detail.items()}
         out.sim_duration_s = self.ctx.clock() - (out.sim_start_s or 0.0)
         if status is StepStatus.FAILURE:
-            self.ctx.last_failure = (self.step.gid, cause or "failed")
+            self.ctx.last_failure = (self.step.gid, cause or "failed", code)
 
     def on_result(self, result: SkillResult) -> None:
         """Record success or failure."""
-        self._finish(StepStatus.SUCCESS if result.ok else StepStatus.FAILURE, result.cause, result.detail)
+        self._finish(StepStatus.SUCCESS if result.ok else StepStatus.FAILURE, result.cause,
+                     None if result.ok else result.code, result.detail)
 
     def on_interrupted(self) -> None:
         """Record an interruption (F/T stop or timeout) as a failure of this step."""
         assert self.ctx is not None
-        cause = self.ctx.skills.runtime.overload or "interrupted (simulated-time timeout)"
-        self._finish(StepStatus.FAILURE, cause, {})
+        cause = self.ctx.skills.robot.overload or "interrupted (simulated-time timeout)"
+        self._finish(StepStatus.FAILURE, cause, StepFailure.INTERRUPTED.value, {})
         self.ctx.sync_from_belief()
 
 
@@ -310,9 +344,9 @@ class ForceMonitor(py_trees.behaviour.Behaviour):
         self.ctx = ctx
 
     def update(self) -> Status:
-        """Read the runtime's safety latch (set within the control cycle that saw the breach)."""
+        """Read the safety latch (set within the control cycle that saw the breach)."""
         assert self.ctx is not None
-        overload = self.ctx.skills.runtime.overload
+        overload = self.ctx.skills.robot.overload
         if overload:
             self.feedback_message = overload
             return Status.FAILURE
@@ -339,21 +373,30 @@ class RecoveryNode(_GeneratorBehaviour):
 
 
 def compile_tree(plan: GlobalPlan, ctx: ExecutionContext | None = None,
-                 max_reentries: int = MAX_REENTRIES) -> py_trees.behaviour.Behaviour:
-    """The behaviour tree of ``plan`` (see the module docstring). ``ctx`` may be None to only render it."""
+                 max_reentries: int = MAX_REENTRIES, *, repair: bool | None = None) -> py_trees.behaviour.Behaviour:
+    """The behaviour tree of ``plan`` (see the module docstring). ``ctx`` may be None to only render it.
+
+    ``repair`` compiles the explicit :class:`RepairNode` into every attempt (default: the context's setting,
+    off without a context).
+    """
     clock = ctx.clock if ctx is not None else (lambda: 0.0)
+    with_repair = repair if repair is not None else (ctx.repair if ctx is not None else False)
+    recovery_s = RECOVERY.spec.timeout_s
     steps = []
     for gs in plan.steps:
-        skill = SkillNode(gs, ctx)
-        attempt = py_trees.composites.Sequence("attempt", memory=True, children=[Preconditions(gs, ctx), skill])
+        budget = step_timeout_s(gs.step.action)
+        children: list[py_trees.behaviour.Behaviour] = [RepairNode(gs, ctx)] if with_repair else []
+        children += [Preconditions(gs, ctx), SkillNode(gs, ctx)]
+        attempt = py_trees.composites.Sequence("attempt", memory=True, children=children)
         guarded = py_trees.composites.Parallel(
             "force-guarded", policy=ParallelPolicy.SuccessOnSelected(children=[attempt]),
             children=[ForceMonitor(ctx), attempt],
         )
-        timed = SimTimeout(f"timeout {STEP_TIMEOUT_S[gs.step.action]:.0f} s sim", guarded, clock,
-                           STEP_TIMEOUT_S[gs.step.action])
+        timed = SimTimeout(f"timeout {budget:.0f} s sim", guarded, clock, budget)
         recover = py_trees.composites.Sequence(
-            "recover", memory=True, children=[RecoveryNode(ctx), py_trees.behaviours.Failure("re-enter")]
+            "recover", memory=True,
+            children=[SimTimeout(f"timeout {recovery_s:.0f} s sim", RecoveryNode(ctx), clock, recovery_s),
+                      py_trees.behaviours.Failure("re-enter")]
         )
         body = py_trees.composites.Selector(gs.gid, memory=True, children=[timed, recover])
         steps.append(py_trees.decorators.Retry(f"retry x{max_reentries + 1}", body, max_reentries + 1))

@@ -19,7 +19,7 @@ from pegboard.execution.bt import render_dot, render_text
 from pegboard.execution.cell import CELL_CAMERA, Cell
 from pegboard.execution.executor import ExecuteOptions, execute_plan, tree_for
 from pegboard.io import InputError, load_model, write_model
-from pegboard.model import GlobalPlan, Scene
+from pegboard.model import GlobalPlan, Observation, Scene
 from pegboard.model.trace import ExecutionTrace
 
 logger = logging.getLogger(__name__)
@@ -81,13 +81,30 @@ def _imageio_ffmpeg() -> str | None:
     return str(imageio_ffmpeg.get_ffmpeg_exe())
 
 
-def run_execute(scene_file: Path, plan_file: Path, *, seed: int = 0, video: Path | None = None,
-                trace: Path | None = None) -> ExecutionTrace:
-    """Load, execute and (optionally) write the trace and video. Returns the trace."""
+def load_observation(observation_file: Path | None, scene: Scene) -> Observation:
+    """The Observation to execute on: the file's, or (none given) the oracle perception backend's."""
+    if observation_file is not None:
+        return load_model(observation_file, Observation)
+    from pegboard.perception import oracle_observation
+
+    logger.info("no observation given: executing on the oracle observation of %s (ids = scene ids)", scene.id)
+    return oracle_observation(scene)
+
+
+def run_execute(scene_file: Path, plan_file: Path, *, observation_file: Path | None = None, seed: int = 0,
+                video: Path | None = None, trace: Path | None = None, repair: bool = False) -> ExecutionTrace:
+    """Load, execute and (optionally) write the trace and video. Returns the trace.
+
+    The robot side gets the Observation (``observation_file``, default: the oracle observation of the scene)
+    and the plan; the scene only builds the simulated cell and its oracle.
+    """
     scene = load_model(scene_file, Scene)
     plan = load_model(plan_file, GlobalPlan)
+    observation = load_observation(observation_file, scene)
     recorder = VideoRecorder() if video is not None else None
-    result = execute_plan(scene, plan, ExecuteOptions(seed=seed, record_trace=trace is not None), frame_hook=recorder)
+    result = execute_plan(scene, observation, plan,
+                          ExecuteOptions(seed=seed, record_trace=trace is not None, repair=repair),
+                          frame_hook=recorder)
     if trace is not None:
         write_model(trace, result)
     if recorder is not None and video is not None:
@@ -98,7 +115,8 @@ def run_execute(scene_file: Path, plan_file: Path, *, seed: int = 0, video: Path
 def print_trace(result: ExecutionTrace, console: Console) -> None:
     """Print the tree, each step's outcome, the final assembled state and the verdict."""
     console.print(result.tree)
-    table = Table(title=f"execution of {result.scene_id} ({result.planner} plan)")
+    table = Table(title=f"execution of {result.scene_id} ({result.planner} plan, "
+                        f"{result.observation_backend or '?'} observation)")
     for col in ("step", "action", "status", "tries", "sim s", "cause"):
         table.add_column(col)
     for s in result.steps:
@@ -108,21 +126,23 @@ def print_trace(result: ExecutionTrace, console: Console) -> None:
     console.print(table)
     for p in result.pairs:
         mark = "[green]assembled[/]" if p.assembled else "[red]not assembled[/]"
-        console.print(f"  {p.pair_id}: {p.male} -> {p.female}: {mark} ({p.seated_fraction:.0%} seated)")
+        twin = f", in identical {p.seated_in}" if p.seated_in and p.seated_in != p.female else ""
+        console.print(f"  {p.pair_id}: {p.male} -> {p.female}: {mark} ({p.seated_fraction:.0%} seated{twin})")
     verdict = "[bold green]SUCCESS[/]" if result.success else f"[bold red]FAILURE[/]: {result.cause}"
     console.print(f"verdict: {verdict}")
     console.print(f"simulated {result.sim_time_s:.1f} s in {result.wall_time_s:.1f} s wall "
                   f"(real-time factor {result.real_time_factor:.2f}), peak |F| {result.peak_force_n:.1f} N, "
-                  f"{result.recoveries} recoveries")
+                  f"{result.recoveries} recoveries, {result.repairs} repairs")
 
 
 def execute(scene_file: Path, plan_file: Path, video: Path | None = None, trace: Path | None = None,
-            seed: int = 0) -> ExecutionTrace:
+            seed: int = 0, observation_file: Path | None = None, repair: bool = False) -> ExecutionTrace:
     """Execute PLAN_FILE in the simulated cell built from SCENE_FILE; print the tree, outcomes and verdict.
 
     Returns the trace (typer ignores it; a caller can map ``trace.success`` to the exit status).
     """
-    result = run_execute(scene_file, plan_file, seed=seed, video=video, trace=trace)
+    result = run_execute(scene_file, plan_file, observation_file=observation_file, seed=seed, video=video,
+                         trace=trace, repair=repair)
     print_trace(result, Console())
     return result
 

@@ -1,9 +1,15 @@
 """Run one trial: validate the inputs, build the cell, tick the compiled tree on simulated time, judge the result.
 
-:func:`execute_plan` is stage X as a plain function ``(Scene, GlobalPlan) -> ExecutionTrace``. Bad input (a
-plan naming parts the scene lacks or binding them to the wrong roles, a scene the cell cannot build) raises
-:class:`pegboard.io.InputError` before any simulation. A simulation instability ends the trial as a recorded
-failure, never as an exception out of this function.
+:func:`execute_plan` is stage X as a plain function ``(Scene, Observation, GlobalPlan) -> ExecutionTrace``.
+The scene only builds the simulated cell and its :class:`~pegboard.execution.oracle.SimOracle`; the robot side
+(the behaviour tree and its skills) gets the Observation, the plan and a
+:class:`~pegboard.execution.interface.RobotInterface`, never the scene. Plan ids are Observation instance ids,
+which need not equal the scene's part ids. The verdict is the oracle's, on the scene's goal pairs (any
+female identical to the goal female counts).
+
+Bad input (a plan naming instances the Observation lacks or binding them to the wrong roles, an Observation
+of another scene, a scene the cell cannot build) raises :class:`pegboard.io.InputError` before any simulation.
+A simulation instability ends the trial as a recorded failure, never as an exception out of this function.
 """
 
 from __future__ import annotations
@@ -19,13 +25,17 @@ from py_trees.common import Status
 
 from pegboard.execution.bt import ExecutionContext, compile_tree, render_text, running_leaves
 from pegboard.execution.cell import Cell, CellBuildError, build_cell
+from pegboard.execution.interface import RobotInterface
+from pegboard.execution.oracle import SimOracle
 from pegboard.execution.runtime import TICK_S, CellRuntime, SimulationError
-from pegboard.execution.skills import SEATED_FRACTION, Belief, Skills
+from pegboard.execution.skills import Belief, Skills
 from pegboard.execution.vision import WristCamera
 from pegboard.io import InputError
-from pegboard.model import GlobalPlan, Scene
-from pegboard.model.trace import ExecutionTrace, FTRecord, PairVerdict, StepOutcome, StepStatus, TickRecord
+from pegboard.model import Category, GlobalPlan, Observation, Scene
+from pegboard.model.trace import ExecutionTrace, FTRecord, StepOutcome, StepStatus, TickRecord
 from pegboard.world.actions import ACTION_TABLE, RoleSource
+from pegboard.world.perceived import perceived_kinds, perceived_state
+from pegboard.world.tokens import tok
 
 logger = logging.getLogger(__name__)
 
@@ -45,17 +55,21 @@ class ExecuteOptions:
     safety_force_n: float | None = None
     """Override of the F/T safety threshold (fault-injection tests)."""
     max_reentries: int | None = None
+    repair: bool = False
+    """Compile the explicit repair node (missing localize/pick/align steps inserted and counted). Off: a step
+    whose preconditions fail on the believed state fails."""
 
 
 FrameHook = Callable[[Cell, float], None]
 """Called once per tick with the cell and simulated time (video recording)."""
 
 
-def validate_plan(scene: Scene, plan: GlobalPlan) -> None:
-    """Raise :class:`InputError` if the plan names parts the scene lacks or gives a role the wrong kind of part."""
-    kinds = {p.id: p.kind for p in scene.parts}
-    if plan.scene_id != scene.id:
-        raise InputError(f"plan is for scene {plan.scene_id!r}, not {scene.id!r}")
+def validate_plan(observation: Observation, plan: GlobalPlan) -> None:
+    """Raise :class:`InputError` if the plan names instances the Observation lacks or gives a role an instance
+    of the wrong perceived kind."""
+    kinds = perceived_kinds(observation)
+    if plan.scene_id != observation.scene_id:
+        raise InputError(f"plan is for scene {plan.scene_id!r}, the observation of {observation.scene_id!r}")
     for i, gs in enumerate(plan.steps):
         step = gs.step
         schema = ACTION_TABLE[step.action]
@@ -70,10 +84,11 @@ def validate_plan(scene: Scene, plan: GlobalPlan) -> None:
                 continue
             if not isinstance(value, str) or value not in kinds:
                 raise InputError(f"plan.steps[{i}] ({gs.gid}) {step.describe()}: "
-                                 f"scene {scene.id} has no part {value!r}")
+                                 f"the observation of {observation.scene_id} has no instance {value!r}")
             if kinds[value] not in role.kinds:
-                raise InputError(f"plan.steps[{i}] ({gs.gid}) {step.describe()}: {value!r} is a {kinds[value].value}, "
-                                 f"role {role.name} needs {'/'.join(sorted(k.value for k in role.kinds))}")
+                raise InputError(f"plan.steps[{i}] ({gs.gid}) {step.describe()}: {value!r} is perceived as a "
+                                 f"{kinds[value].value}, role {role.name} needs "
+                                 f"{'/'.join(sorted(k.value for k in role.kinds))}")
 
 
 def build_checked(scene: Scene) -> Cell:
@@ -84,29 +99,31 @@ def build_checked(scene: Scene) -> Cell:
         raise InputError(f"scene {scene.id}: {err}") from None
 
 
-def pair_verdicts(skills: Skills, scene: Scene) -> list[PairVerdict]:
-    """True-state verdict of every goal pair."""
-    out = []
-    for pair in scene.goal_pairs:
-        frac = skills.true_insert_fraction(pair.male, pair.female)
-        out.append(PairVerdict(pair_id=pair.id, male=pair.male, female=pair.female,
-                               assembled=frac >= SEATED_FRACTION, seated_fraction=round(frac, 4)))
-    return out
+def believed_held(observation: Observation) -> str | None:
+    """The instance perception saw in the gripper (the believed state's ``holding`` token), if any."""
+    state = perceived_state(observation)
+    for inst in observation.instances:
+        if inst.category is not Category.GRIPPER and tok("holding", inst.id) in state:
+            return inst.id
+    return None
 
 
-def execute_plan(scene: Scene, plan: GlobalPlan, options: ExecuteOptions = ExecuteOptions(),
-                 frame_hook: FrameHook | None = None) -> ExecutionTrace:
-    """Execute ``plan`` in a cell built from ``scene`` and return the trace (see module docstring)."""
-    validate_plan(scene, plan)
+def execute_plan(scene: Scene, observation: Observation, plan: GlobalPlan,
+                 options: ExecuteOptions = ExecuteOptions(), frame_hook: FrameHook | None = None) -> ExecutionTrace:
+    """Execute ``plan`` (made from ``observation``) in a cell built from ``scene``; see the module docstring."""
+    if observation.scene_id != scene.id:
+        raise InputError(f"observation is of scene {observation.scene_id!r}, not {scene.id!r}")
+    validate_plan(observation, plan)
     cell = build_checked(scene)
+    oracle = SimOracle(scene, cell)
     wall0 = time.perf_counter()
     runtime = CellRuntime(cell, seed=options.seed)
     if options.safety_force_n is not None:
         runtime.safety_force_n = options.safety_force_n
     camera = WristCamera(cell)
-    belief = Belief(held=scene.held_part)
-    skills = Skills(runtime, camera, belief)
-    ctx = ExecutionContext.create(scene, skills)
+    robot = RobotInterface.for_cell(runtime, camera, observation, plan)
+    skills = Skills(robot, Belief.from_observation(observation, believed_held(observation)))
+    ctx = ExecutionContext.from_observation(observation, skills, repair=options.repair)
     kw = {} if options.max_reentries is None else {"max_reentries": options.max_reentries}
     root = compile_tree(plan, ctx, **kw)
     tree_text = render_text(root)
@@ -115,6 +132,7 @@ def execute_plan(scene: Scene, plan: GlobalPlan, options: ExecuteOptions = Execu
     try:
         runtime.advance(SETTLE_S)
         runtime.tare()
+        oracle.record_initial()
         root.setup_with_descendants()
         while True:
             root.tick_once()
@@ -136,14 +154,10 @@ def execute_plan(scene: Scene, plan: GlobalPlan, options: ExecuteOptions = Execu
     finally:
         camera.close()
     wall = time.perf_counter() - wall0
-    finite = cell.finite()
-    pairs = pair_verdicts(skills, scene) if finite else [
-        PairVerdict(pair_id=p.id, male=p.male, female=p.female, assembled=False, seated_fraction=0.0)
-        for p in scene.goal_pairs
-    ]
+    pairs = oracle.pair_verdicts()
     failed_step = None
     if cause is None and root.status == Status.FAILURE and ctx.last_failure is not None:
-        failed_step, cause = ctx.last_failure
+        failed_step, cause, _ = ctx.last_failure
     elif cause is None and not all(p.assembled for p in pairs):
         cause = "tree succeeded but not every goal pair is assembled in the true state: " + ", ".join(
             p.pair_id for p in pairs if not p.assembled)
@@ -163,6 +177,8 @@ def execute_plan(scene: Scene, plan: GlobalPlan, options: ExecuteOptions = Execu
         steps=outcomes,
         pairs=pairs,
         recoveries=ctx.recoveries,
+        repairs=ctx.repairs,
+        observation_backend=observation.backend,
         sim_time_s=round(sim, 3),
         wall_time_s=round(wall, 3),
         real_time_factor=round(sim / wall, 3) if wall > 0 else 0.0,

@@ -6,6 +6,11 @@ supportive-action dominant, ``mixed``: mixed edge cases). Each scene is executed
 default) and the report gives success per group and subgroup, failures attributed to the failing skill and
 its cause, simulated and wall time per trial, peak contact forces and per-skill success/duration.
 
+Every trial runs under the sensing boundary: the executor gets an Observation (by default the oracle
+perception backend's, :func:`pegboard.perception.oracle_observation`) and the plan, never the scene. With
+oracle perception and oracle plans the suite measures the *execution upper bound*
+(:data:`UPPER_BOUND_LABEL`), not the system.
+
 A run can write one file per finished trial into a run directory; rerunning with the same directory skips
 the trials already there, so an interrupted suite resumes without losing finished trials, and several
 processes can share the suite by shards (``shard=(i, n)`` runs every n-th trial starting at i).
@@ -24,15 +29,31 @@ from pydantic import Field, ValidationError
 
 from pegboard.execution.executor import ExecuteOptions, execute_plan
 from pegboard.io import InputError, atomic_write_text
-from pegboard.model import Dependency, GlobalPlan, Scene
+from pegboard.model import Dependency, GlobalPlan, Observation, Scene
 from pegboard.model.common import StrictModel
 from pegboard.model.trace import ExecutionTrace
+from pegboard.perception import oracle_observation
 from pegboard.scenes import load_suite
 from pegboard.world.oracle import global_plan
 
 logger = logging.getLogger(__name__)
 
 TRIAL_SUITE = "trials60"
+UPPER_BOUND_LABEL = "execution upper bound (oracle perception + oracle plans)"
+"""Label of the row the default trial run produces."""
+Perceive = Callable[[Scene], Observation]
+"""Scene -> the Observation the robot is given (and the plan is made from)."""
+Planner = Callable[[Scene, Observation], GlobalPlan]
+"""(scene, observation) -> the plan; plans name Observation instance ids."""
+
+
+def oracle_planner(scene: Scene, observation: Observation) -> GlobalPlan:
+    """The oracle minimal plan of the scene (valid as an Observation plan only when ids equal scene ids,
+    as with the oracle perception backend)."""
+    if any(i.id not in {p.id for p in scene.parts} for i in observation.instances):
+        raise InputError(f"the oracle planner plans on scene ids; the observation of {scene.id} "
+                         f"({observation.backend}) uses other instance ids")
+    return global_plan(scene)
 TRIAL_ID = re.compile(r"^trial_[id]_(?P<subgroup>[a-z]+)\d+$")
 """Scene ids of the trial suite: ``trial_<i|d>_<subgroup><nn>``."""
 
@@ -75,6 +96,9 @@ class TrialResult(StrictModel):
     wall_time_s: float = 0.0
     peak_force_n: float = 0.0
     recoveries: int = 0
+    repairs: int = 0
+    cause_code: str | None = None
+    """The failing skill's failure-cause enum value (or the tree's, e.g. precondition_unmet)."""
 
 
 class SkillStats(StrictModel):
@@ -88,6 +112,14 @@ class SkillStats(StrictModel):
 class TrialReport(StrictModel):
     """The suite's results."""
 
+    label: str = UPPER_BOUND_LABEL
+    perception: str = "oracle"
+    planner: str = "oracle"
+    repair: bool = False
+    successes: int = 0
+    trials: int = 0
+    failures_by_cause_code: dict[str, int] = Field(default_factory=dict)
+    repairs: int = 0
     results: list[TrialResult]
     success_by_group: dict[str, float]
     success_by_subgroup: dict[str, float]
@@ -122,11 +154,13 @@ class TrialRecord(StrictModel):
     real_time_factor: float = 0.0
 
 
-def run_trial(trial: Trial, planner: Callable[[Scene], GlobalPlan] = global_plan,
-              options: ExecuteOptions | None = None) -> tuple[TrialRecord, ExecutionTrace | None]:
+def run_trial(trial: Trial, planner: Planner = oracle_planner, options: ExecuteOptions | None = None,
+              perceive: Perceive = oracle_observation) -> tuple[TrialRecord, ExecutionTrace | None]:
     """Execute one trial; bad inputs are recorded as a failure of the ``input`` step, not raised."""
     try:
-        trace = execute_plan(trial.scene, planner(trial.scene), options or ExecuteOptions())
+        observation = perceive(trial.scene)
+        trace = execute_plan(trial.scene, observation, planner(trial.scene, observation),
+                             options or ExecuteOptions())
     except InputError as err:
         row = TrialResult(scene_id=trial.scene.id, group=trial.group.value, subgroup=trial.subgroup,
                           success=False, failed_skill="input", cause=str(err))
@@ -136,7 +170,8 @@ def run_trial(trial: Trial, planner: Callable[[Scene], GlobalPlan] = global_plan
         scene_id=trial.scene.id, group=trial.group.value, subgroup=trial.subgroup, success=trace.success,
         failed_skill=failed.action if failed else (None if trace.success else "verdict"),
         cause=trace.cause, sim_time_s=trace.sim_time_s, wall_time_s=trace.wall_time_s,
-        peak_force_n=trace.peak_force_n, recoveries=trace.recoveries,
+        peak_force_n=trace.peak_force_n, recoveries=trace.recoveries, repairs=trace.repairs,
+        cause_code=failed.cause_code if failed else None,
     )
     runs = [SkillRun(action=s.action, success=s.status.value == "success", duration_s=s.sim_duration_s)
             for s in trace.steps if s.status.value != "not_run"]
@@ -157,9 +192,9 @@ def _read_record(run_dir: Path | None, trial: Trial) -> TrialRecord | None:
         return None
 
 
-def run_trials(trials: Iterable[Trial], planner: Callable[[Scene], GlobalPlan] = global_plan,
+def run_trials(trials: Iterable[Trial], planner: Planner = oracle_planner,
                options: ExecuteOptions | None = None, *, run_dir: Path | None = None,
-               shard: tuple[int, int] = (0, 1),
+               shard: tuple[int, int] = (0, 1), perceive: Perceive = oracle_observation,
                on_trial: Callable[[TrialRecord], None] | None = None) -> tuple[TrialReport, list[ExecutionTrace]]:
     """Execute every trial (of this shard) and report on them; with ``run_dir``, resume and keep each record.
 
@@ -177,7 +212,7 @@ def run_trials(trials: Iterable[Trial], planner: Callable[[Scene], GlobalPlan] =
     for k, trial in enumerate(trials):
         if k % count != index or _read_record(run_dir, trial) is not None:
             continue
-        record, trace = run_trial(trial, planner, options)
+        record, trace = run_trial(trial, planner, options, perceive)
         if trace is not None:
             traces.append(trace)
         if run_dir is not None:
@@ -213,6 +248,7 @@ def summarize(rows: list[TrialResult], skill_runs: dict[str, list[tuple[bool, fl
     groups = sorted({r.group for r in rows})
     subgroups = sorted({f"{r.group}/{r.subgroup}" for r in rows})
     causes = Counter(f"{r.failed_skill}: {_cause_class(r.cause)}" for r in rows if not r.success)
+    codes = Counter(f"{r.failed_skill}: {r.cause_code or _cause_class(r.cause)}" for r in rows if not r.success)
     skills = {
         name: SkillStats(runs=len(v), successes=sum(ok for ok, _ in v),
                          mean_duration_s=round(sum(d for _, d in v) / len(v), 2))
@@ -220,6 +256,10 @@ def summarize(rows: list[TrialResult], skill_runs: dict[str, list[tuple[bool, fl
     }
     rtf = real_time_factors
     return TrialReport(
+        successes=sum(r.success for r in rows),
+        trials=len(rows),
+        failures_by_cause_code=dict(codes.most_common()),
+        repairs=sum(r.repairs for r in rows),
         results=rows,
         success_by_group={g: rate([r for r in rows if r.group == g]) for g in groups},
         success_by_subgroup={s: rate([r for r in rows if f"{r.group}/{r.subgroup}" == s]) for s in subgroups},

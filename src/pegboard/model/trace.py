@@ -26,6 +26,7 @@ class StepOutcome(StrictModel):
     description: str
     status: StepStatus
     cause: str | None = Field(default=None, description="Why the step's last attempt failed.")
+    cause_code: str | None = Field(default=None, description="The failing skill's failure-cause enum value.")
     attempts: int = Field(default=0, ge=0, description="Attempts including re-entries after recovery.")
     sim_start_s: float | None = None
     sim_duration_s: float = 0.0
@@ -40,6 +41,8 @@ class PairVerdict(StrictModel):
     female: str
     assembled: bool
     seated_fraction: float = Field(ge=0.0, le=1.0)
+    seated_in: str | None = Field(default=None, description="The female the male sits in: the goal female or an "
+                                  "identical one (same catalogue id).")
 
 
 class TickRecord(StrictModel):
@@ -69,6 +72,8 @@ class ExecutionTrace(Artifact):
     steps: list[StepOutcome]
     pairs: list[PairVerdict]
     recoveries: int = 0
+    repairs: int = Field(default=0, ge=0, description="Steps the explicit repair node inserted (0 unless enabled).")
+    observation_backend: str = Field(default="", description="Perception backend of the Observation executed on.")
     sim_time_s: float
     wall_time_s: float
     real_time_factor: float

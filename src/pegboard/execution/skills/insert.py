@@ -1,0 +1,293 @@
+"""insert(m, f): approach, detect contact on F/T, spiral-search for the opening, push compliantly, let go.
+
+Success is judged on what the robot senses: the TCP depth the push reached below the localized female top
+(the male's bottom relative to the female's rim, through the grasp) must reach the seat's fraction, the push
+must end pressing on the seat (F/T), and after the let-go the gripper must report gOBJ cleared with the
+fingers at the commanded opening. A push that stalls short of the seat is a false capture (a male tipped
+into the edge of the opening): back out and resume the spiral where it stopped.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Generator
+from enum import Enum
+
+import numpy as np
+
+from pegboard.execution.cell import SAFE_Z_M
+from pegboard.execution.control import COMPLIANT_STIFFNESS, FREE_STIFFNESS
+from pegboard.execution.interface import PerceivedPart
+from pegboard.execution.skills.base import (
+    BelievedPose,
+    SkillGen,
+    Skills,
+    failure,
+    motion_code,
+    register,
+    success,
+)
+from pegboard.model import ActionName, PlanStep
+from pegboard.world.state import SYMMETRY_DEG
+
+logger = logging.getLogger(__name__)
+
+APPROACH_CLEARANCE_M = 0.004
+"""Gap between the male's bottom and the female's top where the slow approach starts."""
+APPROACH_SPEED_M_S = 0.01
+CONTACT_FORCE_N = 3.0
+"""Rigid contact is declared when the upward force on the tool exceeds this."""
+PUSH_FORCE_N = 10.0
+SPIRAL_MAX_RADIUS_M = 0.010
+SPIRAL_PITCH_M = 0.0004
+"""Radial advance per turn; under twice the 0.25 mm radial clearance, so the path passes every capture zone."""
+SPIRAL_SPEED_M_S = 0.012
+SPIRAL_GROWTH_M_PER_RAD = SPIRAL_PITCH_M / (2 * math.pi)
+"""b of the Archimedean spiral r = b theta."""
+SPIRAL_MAX_DURATION_S = math.pi * SPIRAL_MAX_RADIUS_M**2 / (SPIRAL_PITCH_M * SPIRAL_SPEED_M_S)
+"""Time a full spiral to the maximum radius takes (path length pi R^2 / pitch at constant speed), ~65 s."""
+CAPTURE_DROP_M = 0.0015
+"""Depth drop below the contact plane that means the male entered the opening."""
+CAPTURE_CONFIRM_M = 0.004
+"""A capture is confirmed once the male sinks this far below the contact plane."""
+CAPTURE_CONFIRM_S = 0.5
+SEATED_FRACTION = 0.6
+"""The male counts as inserted once the sensed depth is this fraction of the way from the female's top to
+its seat."""
+SEATED_PUSH_FORCE_N = 1.0
+"""At the end of the push the tool must still press up against the seat with at least this force."""
+PUSH_TIMEOUT_S = 4.0
+SPIRAL_STIFFNESS = (3000.0, 3000.0, 300.0, 60.0, 60.0, 60.0)
+INSERT_TIMEOUT_S = SPIRAL_MAX_DURATION_S + 45.0
+"""Simulated-time budget of one attempt: a full 10 mm spiral plus approach, push and retreat."""
+
+
+class InsertFailure(str, Enum):
+    """Why insert failed."""
+
+    NOT_HOLDING = "not_holding"
+    NOT_LOCALIZED = "not_localized"
+    MOTION = "motion"
+    DROPPED = "dropped"
+    OVERLOAD = "overload"
+    SPIRAL_EXHAUSTED = "spiral_exhausted"
+    NOT_SEATED = "not_seated"
+    STILL_GRIPPED = "still_gripped"
+
+
+def insert_yaw(sk: Skills, male: PerceivedPart, female_id: str) -> float:
+    """TCP yaw (rad) that gives the held part its insertion yaw, nearest the current TCP yaw."""
+    part_goal = sk.belief.insert_yaw_deg.get(female_id, 0.0)
+    base = part_goal - sk.belief.held_offset_deg
+    period = SYMMETRY_DEG.get(male.shape)
+    cur = math.degrees(sk.current_yaw())
+    if period is None:
+        return math.radians(cur)
+    k = round((cur - base) / period)
+    return math.radians(base + k * period)
+
+
+@register(ActionName.INSERT, timeout_s=INSERT_TIMEOUT_S, causes=InsertFailure)
+def insert_step(sk: Skills, step: PlanStep) -> SkillGen:
+    """Insert the held target into the step's ``into`` female."""
+    return insert(sk, step.target, str(step.params["into"]))
+
+
+def insert(sk: Skills, male_id: str, female_id: str) -> SkillGen:
+    """Approach, contact, spiral, push, let go, retreat; judged on sensed depth and forces (module docstring)."""
+    robot = sk.robot
+    if sk.belief.held != male_id:
+        return failure(InsertFailure.NOT_HOLDING, f"insert: not holding {male_id}")
+    loc = sk.belief.localized.get(female_id)
+    if loc is None:
+        return failure(InsertFailure.NOT_LOCALIZED, f"insert: {female_id} is not localized")
+    m, f = sk.part(male_id), sk.part(female_id)
+    yaw = insert_yaw(sk, m, female_id)
+    grasp_h = m.geometry.grasp_height_m
+    top = loc.top_z_m
+    start = np.array([loc.x_m, loc.y_m, top + APPROACH_CLEARANCE_M + grasp_h])
+    cause = yield from sk.transit(start, yaw)
+    if cause:
+        return failure(motion_code(cause, InsertFailure.MOTION, InsertFailure.DROPPED), cause)
+    yield from robot.wait(0.2)
+    robot.tare()
+    robot.set_stiffness(COMPLIANT_STIFFNESS)
+    try:
+        result = yield from _insert_contact(sk, m, f, start, yaw, top)
+    finally:
+        # Hold where the push ended before stiffening: the push target lies below the seat, and a stiff
+        # spring towards it would drive the opening fingers down onto the female once the male is let go.
+        robot.stop_motion()
+        robot.hold_current()
+        robot.set_stiffness(FREE_STIFFNESS)
+    if not result.ok:
+        return result
+    # Let go and retreat; then judge on what was sensed.
+    opening = sk.let_go(m)
+    yield from robot.wait(0.4)
+    opened = sk.fingers_opened(opening)
+    sk.belief.held = None
+    sk.belief.last_disturbance_s = robot.time
+    # The male now sits on the female: that is where to look for it next (a mounted gear is a female later).
+    depth = result.detail.get("depth_reached_mm", 0.0) / 1000
+    male_yaw = math.degrees(sk.current_yaw()) + sk.belief.held_offset_deg
+    sk.belief.poses[male_id] = BelievedPose(loc.x_m, loc.y_m, top - depth, male_yaw)
+    here = robot.tcp_pos()
+    cause = yield from sk.move((here[0], here[1], SAFE_Z_M), sk.current_yaw(), guard=False)
+    full_depth = f.geometry.height_m - f.geometry.seat_m
+    frac = depth / full_depth if full_depth > 0 else 0.0
+    push_force = result.detail.get("push_force_n", 0.0)
+    if frac < SEATED_FRACTION or push_force < SEATED_PUSH_FORCE_N:
+        return failure(InsertFailure.NOT_SEATED, f"insert: {male_id} not seated after release ({frac:.0%} of full "
+                       f"depth sensed, {push_force:.1f} N on the seat)", **result.detail)
+    if not opened:
+        return failure(InsertFailure.STILL_GRIPPED, f"insert: the fingers did not open around {male_id} "
+                       f"({robot.finger_opening_m() * 1000:.1f} mm of {opening * 1000:.1f} mm)", **result.detail)
+    if cause:
+        return failure(InsertFailure.MOTION, cause, **result.detail)
+    return success(sensed_fraction=frac, **result.detail)
+
+
+def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.ndarray, yaw: float,
+                    top: float) -> SkillGen:
+    robot = sk.robot
+    full_depth = f.geometry.height_m - f.geometry.seat_m
+    bottom_target = start[2] - APPROACH_CLEARANCE_M - full_depth - 0.003
+    t0 = robot.time
+    seg = robot.move(np.array([start[0], start[1], bottom_target]), yaw, speed_m_s=APPROACH_SPEED_M_S, settle=False)
+    contact_z: float | None = None
+    try:
+        while True:
+            next(seg)
+            if robot.ft().force[2] > CONTACT_FORCE_N:
+                contact_z = float(robot.tcp_pos()[2])
+                seg.close()
+                break
+            if not sk.grasp_ok():
+                seg.close()
+                return failure(InsertFailure.DROPPED, f"drop guard: lost {m.id} during approach")
+            yield
+    except StopIteration:
+        pass
+    if robot.overload:
+        return failure(InsertFailure.OVERLOAD, robot.overload)
+    if contact_z is None:
+        contact_z = float(robot.tcp_pos()[2])
+    # TCP height at which the male's bottom touches the female's top, from the localized pose.
+    rim_z = start[2] - APPROACH_CLEARANCE_M
+    depth_in = rim_z - contact_z
+    detail: dict[str, float] = {"contact_depth_mm": depth_in * 1000}
+    need = SEATED_FRACTION * full_depth
+    if depth_in >= CAPTURE_DROP_M:
+        # Went straight in: push to full depth.
+        reached = yield from _push(sk, bottom_target)
+        if robot.overload:
+            return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
+    else:
+        # On the rim: spiral at constant push until the depth drops, then push. A push that stalls short of
+        # the seat was a false capture (the male tipped into the edge of the opening): back out to the
+        # contact plane and resume the spiral where it stopped.
+        theta = 0.0
+        false_captures = 0
+        while True:
+            captured, theta = yield from _spiral(sk, start[:2], contact_z, yaw, theta)
+            detail["spiral_radius_mm"] = SPIRAL_GROWTH_M_PER_RAD * theta * 1000
+            if robot.overload:
+                return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
+            if not captured:
+                here = robot.tcp_pos()
+                yield from sk.move((here[0], here[1], top + 0.03 + m.geometry.grasp_height_m), yaw)
+                return failure(InsertFailure.SPIRAL_EXHAUSTED, "insert: spiral search found no opening within 10 mm",
+                               **detail)
+            reached = yield from _push(sk, bottom_target)
+            if robot.overload:
+                return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
+            if rim_z - reached >= need:
+                break
+            false_captures += 1
+            detail["false_captures"] = float(false_captures)
+            logger.info("insert: push stalled %.1f mm deep (seat needs %.1f mm): false capture, resuming spiral",
+                        (rim_z - reached) * 1000, need * 1000)
+            yield from _back_out(sk, contact_z + 0.002, yaw)
+            if robot.overload:
+                return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
+    detail["depth_reached_mm"] = (rim_z - reached) * 1000
+    detail["push_force_n"] = float(robot.ft().force[2])
+    detail["insert_time_s"] = robot.time - t0
+    return success(**detail)
+
+
+def _push(sk: Skills, bottom_target: float) -> Generator[None, None, float]:
+    """Compliant push towards a target below the seat until the TCP stalls; returns the TCP height reached."""
+    robot = sk.robot
+    robot.stop_motion()
+    robot.set_stiffness(COMPLIANT_STIFFNESS)
+    here = robot.tcp_pos()
+    robot.set_target_pos(np.array([here[0], here[1], bottom_target - 0.01]))
+    robot.clear_feedforward()
+    t_end = robot.time + PUSH_TIMEOUT_S
+    last = float(here[2])
+    stall_since = robot.time
+    while robot.time < t_end:
+        yield
+        if robot.overload:
+            break
+        z = float(robot.tcp_pos()[2])
+        if abs(z - last) > 0.0002:
+            last, stall_since = z, robot.time
+        elif robot.time - stall_since > 0.3:
+            break
+    return float(robot.tcp_pos()[2])
+
+
+def _back_out(sk: Skills, z: float, yaw: float) -> Generator[None, None, None]:
+    """Compliantly lift the held male straight up to height ``z`` (out of a false capture)."""
+    robot = sk.robot
+    here = robot.tcp_pos()
+    robot.set_target(np.array([here[0], here[1], z]), yaw)
+    t_end = robot.time + 1.0
+    while robot.time < t_end and float(robot.tcp_pos()[2]) < z - 0.0005 and not robot.overload:
+        yield
+
+
+def _spiral(sk: Skills, centre: np.ndarray, contact_z: float, yaw: float,
+            theta: float = 0.0) -> Generator[None, None, tuple[bool, float]]:
+    """Archimedean spiral r = b theta at constant tangential speed and constant push, from angle ``theta``;
+    capture = a depth drop that keeps sinking. Returns (captured, angle reached)."""
+    robot = sk.robot
+    robot.stop_motion()
+    robot.set_stiffness(SPIRAL_STIFFNESS)
+    kz = SPIRAL_STIFFNESS[2]
+    z_cmd = contact_z - PUSH_FORCE_N / kz
+    b = SPIRAL_GROWTH_M_PER_RAD
+    dt = 0.001
+    r = b * theta
+    while r < SPIRAL_MAX_RADIUS_M:
+        # Advance theta so the arc length per tick matches the speed (ds = sqrt(r^2 + b^2) dtheta).
+        for _ in range(10):
+            theta += SPIRAL_SPEED_M_S * dt / math.hypot(b * theta, b)
+        r = b * theta
+        x = centre[0] + r * math.cos(theta)
+        y = centre[1] + r * math.sin(theta)
+        robot.set_target(np.array([x, y, z_cmd]), yaw)
+        yield
+        if robot.overload:
+            return False, theta
+        if float(robot.tcp_pos()[2]) < contact_z - CAPTURE_DROP_M:
+            # Confirm: a real capture keeps sinking under the push; a male tipping over an edge does not.
+            here = robot.tcp_pos()
+            robot.set_target(np.array([here[0], here[1], z_cmd]), yaw)
+            t_end = robot.time + CAPTURE_CONFIRM_S
+            while robot.time < t_end and float(robot.tcp_pos()[2]) > contact_z - CAPTURE_CONFIRM_M:
+                yield
+            if float(robot.tcp_pos()[2]) <= contact_z - CAPTURE_CONFIRM_M:
+                robot.set_stiffness(COMPLIANT_STIFFNESS)
+                return True, theta
+            logger.info("spiral: false capture at r=%.1f mm, resuming", r * 1000)
+            # The male tipped over an edge or wedged: measure the next drop from where it now rests.
+            contact_z = float(robot.tcp_pos()[2])
+            z_cmd = contact_z - PUSH_FORCE_N / kz
+    robot.set_stiffness(COMPLIANT_STIFFNESS)
+    return False, theta
+
