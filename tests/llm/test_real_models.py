@@ -20,13 +20,13 @@ from pegboard.llm.openai_compat import OpenAICompatible
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.decompose import decompose_detailed
 from pegboard.planning.decompose.parse import parse_plan
-from pegboard.planning.decompose.prompt import FEW_SHOT_PREFIX, PLAN_CUE, plan_schema
+from pegboard.planning.decompose.prompt import PLAN_CUE, few_shot_prefix, plan_schema
 from pegboard.scenes import load_suite
 
 pytestmark = pytest.mark.slow
 
 SERVER_START_TIMEOUT_S = 90.0
-KINDS_PROMPT = FEW_SHOT_PREFIX + (
+KINDS_PROMPT = few_shot_prefix() + (
     "pair: peg_1 into hole_1 (circle peg in hole)\nmale peg_1: circle peg 16.0mm visible free\n"
     "female hole_1: circle hole 16.5mm visible aligned\ngripper: empty at (0.30,0.00,0.25)\n"
     "goal: inserted(peg_1,hole_1)\n" + PLAN_CUE

@@ -28,14 +28,45 @@ def decompose_llm(
     history_window: int = 3,
     seed: int = 0,
     cache_mode: str | None = None,
+    fallback: str = "canonical",
 ) -> LocalPlanSet:
-    """D: LLM local task graphs with the sanity loop; ``llm`` names a backend/profile (default: configured)."""
+    """D: LLM local task graphs with the sanity loop; ``llm`` names a backend/profile (default: configured).
+
+    ``fallback`` is what a pair gets after ``max_rounds`` rejected rounds: ``canonical`` (the paper's
+    FallbackPlan, C0) or ``bfs`` (a complete search over basic actions; see
+    :class:`~pegboard.planning.decompose.loop.FallbackKind`).
+    """
     from pegboard.llm import make_llm
-    from pegboard.planning.decompose import LoopConfig, PairSelectionError
-    from pegboard.planning.decompose.stage import decompose_detailed
+    from pegboard.planning.decompose import LoopConfig
 
     backend = make_llm(llm, cache_mode=cache_mode)
-    config = LoopConfig(max_rounds=max_rounds, history_window=history_window, seed=seed, record_prompts=False)
+    config = LoopConfig(max_rounds=max_rounds, history_window=history_window, seed=seed, record_prompts=False,
+                        fallback=_fallback_kind(fallback))
+    return _decompose(observation, instruction, backend, config)
+
+
+def decompose_fallback_only(observation: Observation, instruction: str, *, fallback: str = "canonical",
+                            **_: Any) -> LocalPlanSet:
+    """D without a language model (the LLM's simplest replacement): every pair gets the fallback plan."""
+    from pegboard.planning.decompose import LoopConfig
+
+    return _decompose(observation, instruction, None, LoopConfig(record_prompts=False,
+                                                                 fallback=_fallback_kind(fallback)))
+
+
+def _fallback_kind(name: str) -> Any:
+    from pegboard.planning.decompose.loop import FallbackKind
+
+    try:
+        return FallbackKind(name)
+    except ValueError:
+        raise PipelineError(f"unknown fallback {name!r}; known: {', '.join(k.value for k in FallbackKind)}") from None
+
+
+def _decompose(observation: Observation, instruction: str, backend: Any, config: Any) -> LocalPlanSet:
+    from pegboard.planning.decompose import PairSelectionError
+    from pegboard.planning.decompose.stage import decompose_detailed
+
     try:
         result = decompose_detailed(observation, instruction, backend, config=config)
     except PairSelectionError as err:
@@ -74,6 +105,7 @@ def default_registry() -> StageRegistry:
     registry = StageRegistry()
     registry.register("P", "noisy-truth", perceive_noisy_truth)
     registry.register("D", "llm", decompose_llm)
+    registry.register("D", "fallback-only", decompose_fallback_only)
     registry.register("S", "jstrans", augment_jstrans)
     registry.register("S", "identity", augment_identity)
     registry.register("T", "topo", topo_merge)

@@ -18,6 +18,10 @@ from pegboard.scenes.generator import SceneSpec, generate_scene
 BENCH100_SEED = 20260
 TRAIN_SEED = 7100
 TRIALS_SEED = 3060
+DEV_SEED = 4404
+"""The dev suite: for prompt work, TOPO extensions and skill debugging (never bench100 or the trial suites)."""
+HOLDOUT_SEED = 5917
+"""The held-out execution suite, drawn before any further tuning; report on it, never debug on it."""
 S0_REF_ID = "S0_ref"
 
 
@@ -32,11 +36,13 @@ def s0_ref() -> Scene:
     return generate_scene(spec, seed=0)
 
 
-def _bench100(seed: int) -> list[Scene]:
+def _planning_suite(seed: int, prefix: str, n_macro: int, n_category: int, n_attribute: int,
+                    n_dependent: int) -> list[Scene]:
+    """A bench100-like mix: independent scenes by task mode, then dependent scenes (ids ``<prefix>_i01`` ...)."""
     rng = random.Random(seed)
     specs: list[SceneSpec] = []
-    # 77 independent scenes: mostly "assemble everything", some same-category and attribute-paired tasks.
-    modes = [TaskMode.MACRO] * 55 + [TaskMode.CATEGORY] * 14 + [TaskMode.ATTRIBUTE] * 8
+    # Independent scenes: mostly "assemble everything", some same-category and attribute-paired tasks.
+    modes = [TaskMode.MACRO] * n_macro + [TaskMode.CATEGORY] * n_category + [TaskMode.ATTRIBUTE] * n_attribute
     rng.shuffle(modes)
     for i, mode in enumerate(modes):
         n = {
@@ -44,14 +50,24 @@ def _bench100(seed: int) -> list[Scene]:
             TaskMode.CATEGORY: rng.choice((5, 6, 7)),
             TaskMode.ATTRIBUTE: rng.choice((3, 4)),
         }[mode]
-        specs.append(SceneSpec(scene_id=f"b100_i{i + 1:02d}", n_pairs=n, mode=mode))
-    for i in range(23):
+        specs.append(SceneSpec(scene_id=f"{prefix}_i{i + 1:02d}", n_pairs=n, mode=mode))
+    for i in range(n_dependent):
         specs.append(
             SceneSpec(
-                scene_id=f"b100_d{i + 1:02d}", n_pairs=rng.choice((3, 4, 5, 5, 6)), dependency=Dependency.DEPENDENT
+                scene_id=f"{prefix}_d{i + 1:02d}", n_pairs=rng.choice((3, 4, 5, 5, 6)), dependency=Dependency.DEPENDENT
             )
         )
     return [generate_scene(spec, seed * 1000 + k) for k, spec in enumerate(specs)]
+
+
+def _bench100(seed: int) -> list[Scene]:
+    """The frozen reporting suite: 77 independent (55 macro, 14 category, 8 attribute) and 23 dependent scenes."""
+    return _planning_suite(seed, "b100", 55, 14, 8, 23)
+
+
+def _dev(seed: int) -> list[Scene]:
+    """The dev suite (30 scenes in bench100's proportions, its own seed): tune and debug here, not on bench100."""
+    return _planning_suite(seed, "dev", 16, 4, 3, 7)
 
 
 def _train(seed: int) -> list[Scene]:
@@ -93,17 +109,17 @@ TRIAL_SUBGROUPS: dict[str, dict[str, object]] = {
 }
 
 
-def _trials60(seed: int) -> list[Scene]:
-    """The execution trial suite mirroring the paper's real-robot evaluation (VI-C): 30 independent and
-    30 dependent scenes, each group in three subgroups of 10 (ids ``trial_<i|d>_<subgroup><nn>``)."""
+def _trials(seed: int, per_subgroup: int, prefix: str = "trial") -> list[Scene]:
+    """Execution trial scenes: independent and dependent groups, each in the three subgroups of
+    ``per_subgroup`` scenes (ids ``<prefix>_<i|d>_<subgroup><nn>``)."""
     rng = random.Random(seed)
     scenes: list[Scene] = []
     k = 0
     for dependency, tag in ((Dependency.INDEPENDENT, "i"), (Dependency.DEPENDENT, "d")):
         for subgroup, options in TRIAL_SUBGROUPS.items():
-            for n in range(10):
+            for n in range(per_subgroup):
                 spec = SceneSpec(
-                    scene_id=f"trial_{tag}_{subgroup}{n + 1:02d}",
+                    scene_id=f"{prefix}_{tag}_{subgroup}{n + 1:02d}",
                     n_pairs=rng.choice((2, 3)),
                     dependency=dependency,
                     **options,  # type: ignore[arg-type]
@@ -113,13 +129,31 @@ def _trials60(seed: int) -> list[Scene]:
     return scenes
 
 
+def _trials60(seed: int) -> list[Scene]:
+    """The execution trial suite mirroring the paper's real-robot evaluation (VI-C): 30 independent and
+    30 dependent scenes, each group in three subgroups of 10."""
+    return _trials(seed, 10)
+
+
+def _holdout30(seed: int) -> list[Scene]:
+    """The held-out execution suite: trials60's recipe with its own seed, 5 scenes per subgroup."""
+    return _trials(seed, 5, prefix="hold")
+
+
 SUITES: dict[str, tuple[int, Callable[[int], list[Scene]]]] = {
     "bench100": (BENCH100_SEED, _bench100),
     "train": (TRAIN_SEED, _train),
+    "dev": (DEV_SEED, _dev),
     "trials60": (TRIALS_SEED, _trials60),
+    "holdout30": (HOLDOUT_SEED, _holdout30),
     "s0_ref": (0, lambda _seed: [s0_ref()]),
 }
 """Suite name -> (seed, scene factory)."""
+
+FROZEN_SUITES = ("bench100", "trials60", "holdout30")
+"""Reporting suites: never choose prompts, thresholds, examples or skill fixes by looking at them."""
+TUNING_SUITES = ("train", "dev")
+"""What may be used to train, tune and debug."""
 
 
 def generate_suite(name: str, seed: int | None = None) -> Suite:

@@ -10,8 +10,10 @@ from typing import Any
 
 import pytest
 
+from pegboard.evaluation.association import associate
 from pegboard.llm import Completion, LLMError
 from pegboard.model import Observation, Scene
+from pegboard.perception import oracle_observation
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.scenes import load_suite
 
@@ -77,4 +79,16 @@ def bench_observations(bench_scenes: list[Scene]) -> dict[str, Observation]:
     return {s.id: perception.observe(s) for s in bench_scenes}
 
 
-__all__ = ["FakeLLM", "LLMError", "correct_plan", "oracle_reply", "pair_in_prompt"]
+@pytest.fixture(scope="session")
+def bench_truth_observations(bench_scenes: list[Scene]) -> dict[str, Observation]:
+    """The oracle perception of every bench100 scene: instance ids equal the scene's part ids, so tests of the
+    loop's mechanics can name parts."""
+    return {s.id: oracle_observation(s) for s in bench_scenes}
+
+
+def scene_ids(observation: Observation, scene: Scene) -> dict[str, str]:
+    """Instance id -> scene part id (the evaluation's association; perception names parts its own way)."""
+    return associate(observation, scene)
+
+
+__all__ = ["FakeLLM", "LLMError", "correct_plan", "oracle_reply", "pair_in_prompt", "scene_ids"]

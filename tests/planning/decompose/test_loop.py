@@ -9,7 +9,7 @@ import pytest
 from pegboard.llm import LLMError, LLMUnavailableError
 from pegboard.model import Observation, PlanSource, Scene
 from pegboard.planning.decompose import LoopConfig, generate_and_validate, select_pairs
-from pegboard.planning.decompose.prompt import FEW_SHOT_PREFIX, plan_schema
+from pegboard.planning.decompose.prompt import few_shot_prefix, plan_schema
 from pegboard.planning.decompose.sanity import PairContext
 from pegboard.planning.decompose.stage import pair_start_state
 from pegboard.planning.decompose.world_state import build_world_state
@@ -21,9 +21,10 @@ BAD_SKIP_LOCALIZE = '{"steps":[["localize","hole_1"],["pick","peg_2"],["insert",
 
 
 @pytest.fixture
-def peg_case(bench_scenes: list[Scene], bench_observations: dict[str, Observation]):  # type: ignore[no-untyped-def]
+def peg_case(bench_scenes: list[Scene],  # type: ignore[no-untyped-def]
+             bench_truth_observations: dict[str, Observation]):
     scene = next(s for s in bench_scenes if s.id == "b100_i01")
-    obs = bench_observations[scene.id]
+    obs = bench_truth_observations[scene.id]
     pairs = select_pairs(obs, scene.task.instruction)
     pair = next(p for p in pairs if p.id == "peg_2-hole_1")
     s0, kinds = perceived_state(obs), perceived_kinds(obs)
@@ -37,7 +38,7 @@ def test_first_try_success(peg_case) -> None:  # type: ignore[no-untyped-def]
     out = generate_and_validate(ws, ctx, llm)
     assert out.plan.source is PlanSource.LLM and len(out.plan.attempts) == 1 and out.plan.attempts[0].accepted
     assert [s.describe() for s in out.plan.nodes][-1] == "insert(peg_2, into=hole_1)"
-    assert llm.prompts[0].startswith(FEW_SHOT_PREFIX) and llm.prompts[0].endswith("plan: ")
+    assert llm.prompts[0].startswith(few_shot_prefix()) and llm.prompts[0].endswith("plan: ")
     assert llm.kwargs[0]["temperature"] == 0.0 and llm.kwargs[0]["json_schema"]["required"] == ["steps"]
     assert len(out.calls) == 1 and out.calls[0].prompt_tokens > 0
     # The attempt carries the call's cost, so a LocalPlan alone says what its plan cost.
@@ -57,8 +58,8 @@ def test_recovery_injects_tried_plan_fail_and_guide(peg_case) -> None:  # type: 
     assert rejected.fail == ["FAIL: Preconditions unmet: step v3 pick(peg_2) missing localized(peg_2)"]
     assert rejected.guide[0].startswith("GUIDE: remove redundant localization: step v2")
     second = llm.prompts[1]
-    assert second.startswith(FEW_SHOT_PREFIX)
-    tail = second[len(FEW_SHOT_PREFIX):]
+    assert second.startswith(few_shot_prefix())
+    tail = second[len(few_shot_prefix()):]
     assert f"tried plan: {first}" in tail and rejected.fail[0] in tail and rejected.guide[0] in tail
     assert llm.kwargs[1]["temperature"] > 0 and llm.kwargs[1]["seed"] != llm.kwargs[0]["seed"]
 
@@ -73,7 +74,7 @@ def test_window_of_three_then_fallback(peg_case) -> None:  # type: ignore[no-unt
     out = generate_and_validate(ws, ctx, llm)
     assert out.plan.source is PlanSource.FALLBACK and len(out.plan.attempts) == 5 and len(llm.prompts) == 5
     assert all(not a.accepted and a.fail for a in out.plan.attempts)
-    fifth = llm.prompts[4][len(FEW_SHOT_PREFIX):]
+    fifth = llm.prompts[4][len(few_shot_prefix()):]
     assert fifth.count("tried plan:") == 3
     assert replies[0] not in fifth and all(r in fifth for r in replies[1:4])
     assert [s.describe() for s in out.plan.nodes] == [

@@ -6,6 +6,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+from pegboard.evaluation.association import translate_step
 from pegboard.llm import CachedBackend, CacheMode, ResponseCache
 from pegboard.model import BASIC_ACTIONS, LocalPlan, Observation, PlanSource, Scene, TaskMode
 from pegboard.model.decompose import DecomposeResult
@@ -14,17 +15,22 @@ from pegboard.planning.decompose import decompose, decompose_detailed
 from pegboard.planning.decompose.commands import format_result, plan_scene, run_suite
 from pegboard.planning.decompose.metrics import summarize
 from pegboard.world import dry_run, is_misaligned, local_plan
+from pegboard.world.goals import assign_goals, goal_spec
 
-from .conftest import FakeLLM, oracle_reply
+from .conftest import FakeLLM, oracle_reply, scene_ids
 
 
 def test_decompose_returns_one_local_plan_per_selected_pair(
     bench_scenes: list[Scene], bench_observations: dict[str, Observation], oracle_llm: FakeLLM
 ) -> None:
     scene = bench_scenes[0]
-    plans = decompose(bench_observations[scene.id], scene.task.instruction, oracle_llm)
+    obs = bench_observations[scene.id]
+    plans = decompose(obs, scene.task.instruction, oracle_llm)
     assert all(isinstance(p, LocalPlan) and p.source is PlanSource.LLM for p in plans)
-    assert {p.pair_id for p in plans} == {f"{g.male}-{g.female}" for g in scene.goal_pairs}
+    ids = scene_ids(obs, scene)
+    assert {(ids[p.nodes[-1].target], ids[str(p.nodes[-1].params["into"])]) for p in plans} == {
+        (g.male, g.female) for g in scene.goal_pairs}
+    assert all(p.pair_id not in {g.id for g in scene.pairs} for p in plans)  # perception's ids, not the scene's
     for plan in plans:
         assert all(step.action in BASIC_ACTIONS for step in plan.nodes)
         assert LocalPlan.model_validate_json(plan.model_dump_json()) == plan
@@ -36,15 +42,27 @@ def test_gear_on_gear_prerequisite_and_oracle_agreement(
     # Dependent scenes: a gear goes onto a hub gear that another selected pair mounts first.
     checked = 0
     for scene in [s for s in bench_scenes if s.id.startswith("b100_d")][:8]:
-        result = decompose_detailed(bench_observations[scene.id], scene.task.instruction, oracle_llm)
-        truth = {(g.male, g.female): g for g in scene.goal_pairs}
+        obs = bench_observations[scene.id]
+        ids = scene_ids(obs, scene)
+        result = decompose_detailed(obs, scene.task.instruction, oracle_llm)
+        spec = goal_spec(scene)
+        chosen = {p.pair.id: (ids.get(p.pair.male, ""), ids.get(p.pair.female, "")) for p in result.pairs}
+        # Identical parts are interchangeable: each selected pair meets a goal of its class, one-to-one.
+        met = {combo for combo in assign_goals(list(chosen.values()), spec.goals, spec.catalogue).values()}
         for p in result.pairs:
-            goal = truth.get((p.pair.male, p.pair.female))
             assert p.first_try
-            if goal is not None:
-                oracle = sorted(s.describe() for s in local_plan(scene, goal).nodes if s.action in BASIC_ACTIONS)
-                assert sorted(s.describe() for s in p.plan.nodes) == oracle or p.plan.nodes[0].target in oracle[0]
-                checked += 1
+            male_cat = next(q.catalogue_id for q in scene.parts if q.id == chosen[p.pair.id][0]) if (
+                chosen[p.pair.id] in met) else None
+            if male_cat is None or sum(q.catalogue_id == male_cat for q in scene.parts) > 1:
+                continue  # not a goal, or a male with a twin (the oracle may plan the twin, e.g. a held one)
+            concrete = p.pair.model_copy(update=dict(zip(("male", "female"), chosen[p.pair.id], strict=True)))
+            # The oracle may choose an interchangeable twin too: compare steps by catalogue ids.
+            cat = {q.id: q.catalogue_id for q in scene.parts}
+            oracle = sorted(translate_step(s, cat).describe() for s in local_plan(scene, concrete).nodes
+                            if s.action in BASIC_ACTIONS)
+            ours = sorted(translate_step(translate_step(s, ids), cat).describe() for s in p.plan.nodes)
+            assert ours == oracle
+            checked += 1
     assert checked > 10
 
 
@@ -69,10 +87,16 @@ def test_basic_plans_plus_supportive_needs_cover_the_true_scene(
     for scene in bench_scenes:
         if any(p.rests_on or p.in_gripper or is_misaligned(p) for p in scene.parts):
             continue
-        result = decompose_detailed(bench_observations[scene.id], scene.task.instruction, oracle_llm)
+        obs = bench_observations[scene.id]
+        result = decompose_detailed(obs, scene.task.instruction, oracle_llm)
         if len(result.pairs) != len(scene.goal_pairs):
             continue  # perception changed the selection
-        report = dry_run(scene, [s for p in result.plans for s in p.nodes])
+        ids = scene_ids(obs, scene)
+        # Prerequisite pairs first (the hub gear is mounted before a gear goes onto it): ordering across pairs
+        # is stage T's job, so this test orders them by hand.
+        females = {p.pair.female for p in result.pairs}
+        ordered = sorted(result.pairs, key=lambda p: p.pair.male not in females)
+        report = dry_run(scene, [translate_step(s, ids) for p in ordered for s in p.plan.nodes])
         assert report.executable, (scene.id, report.unmet)
         checked += 1
     assert checked >= 1
@@ -105,6 +129,7 @@ def _without_provenance(plan: LocalPlan) -> dict[str, object]:
 
 
 def test_run_suite_is_resumable_and_summarises(tmp_path: Path, bench_scenes: list[Scene]) -> None:
+    # Scores pair selection through the evaluation's association (perception names parts its own way).
     llm = FakeLLM(oracle_reply)
     run_dir = tmp_path / "run"
     perceive = NoisyTruthPerception(profile="finetuned", seed=0).observe

@@ -17,10 +17,11 @@ from pathlib import Path
 
 from pegboard.io import InputError, atomic_write_text
 from pegboard.llm import LLMBackend
-from pegboard.model import Observation, Scene
+from pegboard.model import Observation, Scene, TaskMode
 from pegboard.model.decompose import DecomposeResult
 from pegboard.planning.decompose.loop import LoopConfig
 from pegboard.planning.decompose.metrics import DecomposeMetrics, summarize
+from pegboard.planning.decompose.pairs import PairSelectionError, parse_instruction
 from pegboard.planning.decompose.stage import decompose_detailed
 from pegboard.scenes import load_suite
 
@@ -42,11 +43,10 @@ def plan_scene(
     config: LoopConfig | None = None,
 ) -> DecomposeResult:
     """Observe ``scene`` with ``perceive`` and run stage D on what was observed (``task`` overrides the
-    scene's instruction; the mode is then inferred from the text)."""
+    scene's instruction). Stage D reads the task mode from the instruction text, never from the scene."""
     observation = perceive(scene)
     instruction = task or scene.task.instruction
-    mode = None if task else scene.task.mode
-    return decompose_detailed(observation, instruction, llm, mode=mode, config=config)
+    return decompose_detailed(observation, instruction, llm, config=config)
 
 
 def run_suite(
@@ -80,8 +80,11 @@ def run_suite(
     run_dir.mkdir(parents=True, exist_ok=True)
     results: list[DecomposeResult] = []
     done: list[Scene] = []
+    observations: dict[str, Observation] = {}
     for scene in scenes:
         path = run_dir / f"{scene.id}.json"
+        # Perception is deterministic per scene; scoring needs the observation a result was planned from.
+        observations[scene.id] = perceive(scene)
         if path.exists():
             try:
                 results.append(DecomposeResult.model_validate_json(path.read_text(encoding="utf-8")))
@@ -91,10 +94,11 @@ def run_suite(
                 logger.warning("replanning %s: unreadable result file (%s)", scene.id, err)
         started = time.perf_counter()
         try:
-            result = plan_scene(scene, llm, perceive, config=config)
+            result = decompose_detailed(observations[scene.id], scene.task.instruction, llm, config=config)
         except ValueError as err:  # PairSelectionError: perception made the instruction select nothing
             logger.warning("%s: %s", scene.id, err)
-            result = DecomposeResult(scene_id=scene.id, instruction=scene.task.instruction, mode=scene.task.mode,
+            result = DecomposeResult(scene_id=scene.id, instruction=scene.task.instruction,
+                                     mode=_inferred_mode(scene.task.instruction),
                                      llm=f"{llm.name}/{llm.model}", pairs=[])
         elapsed = time.perf_counter() - started
         atomic_write_text(path, result.model_dump_json() + "\n")
@@ -102,9 +106,17 @@ def run_suite(
         done.append(scene)
         if on_scene is not None:
             on_scene(result, elapsed)
-    metrics = summarize(results, done)
+    metrics = summarize(results, done, observations)
     atomic_write_text(run_dir / SUMMARY_FILE, json.dumps(metrics.as_dict(), indent=1) + "\n")
     return metrics
+
+
+def _inferred_mode(instruction: str) -> TaskMode:
+    """The mode stage D reads from an instruction (macro when it cannot read one), never the scene's label."""
+    try:
+        return parse_instruction(instruction).mode
+    except PairSelectionError:
+        return TaskMode.MACRO
 
 
 def format_result(result: DecomposeResult) -> str:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 import logging
 from dataclasses import dataclass, field
+from enum import Enum
 
 from pegboard.llm import LLMBackend, LLMError, LLMUnavailableError
 from pegboard.model import ActionName, Attempt, LocalPlan, PlanSource, PlanStep, WorldState
@@ -40,6 +41,22 @@ FIRST_TEMPERATURE = 0.0
 RETRY_TEMPERATURE = 1.0
 """Greedy first; later rounds sample, so a repeated prompt can still yield a different plan."""
 FALLBACK_MAX_LENGTH = 6
+"""Longest plan the ``bfs`` fallback searches."""
+
+
+class FallbackKind(str, Enum):
+    """What stage D returns for a pair whose LLM rounds were all rejected.
+
+    - ``canonical``: the paper's FallbackPlan(w), the basic template (localize f, localize m, pick m,
+      insert m into f) whatever the state; supportive needs are left to stage S. The C0 default.
+    - ``bfs``: the shortest basic-action plan that passes the dry run on the perceived state (a complete
+      search over localize/pick/insert of the pair's two parts). It makes the LLM almost irrelevant,
+      which is why C0 does not use it; kept as a named option for comparison.
+    """
+
+    CANONICAL = "canonical"
+    BFS = "bfs"
+
 FAIL_BACKEND = FAIL_MALFORMED
 """Prefix of the FAIL: line recorded when the backend raised instead of answering."""
 
@@ -57,6 +74,7 @@ class LoopConfig:
     role_typed_schema: bool = ROLE_TYPED
     max_steps: int = MAX_PLAN_STEPS
     record_prompts: bool = True
+    fallback: FallbackKind = FallbackKind.CANONICAL
 
 
 @dataclass
@@ -78,9 +96,16 @@ def _candidates(ctx: PairContext) -> list[PlanStep]:
     ]
 
 
-def fallback_plan(ctx: PairContext) -> list[PlanStep]:
-    """The deterministic fallback: the shortest basic-action plan that passes the dry run (breadth-first over
-    localize/pick/insert of the pair's two parts), or the canonical four steps when none does."""
+def canonical_plan(ctx: PairContext) -> list[PlanStep]:
+    """The paper's FallbackPlan(w): localize f, localize m, pick m, insert m into f (ids ``v1`` .. ``v4``)."""
+    return [s.model_copy(update={"id": f"v{i + 1}"}) for i, s in enumerate(_candidates(ctx))]
+
+
+def fallback_plan(ctx: PairContext, kind: FallbackKind = FallbackKind.CANONICAL) -> list[PlanStep]:
+    """The deterministic fallback of ``kind`` (see :class:`FallbackKind`); ``bfs`` returns the canonical plan
+    when no basic plan passes the dry run."""
+    if kind is FallbackKind.CANONICAL:
+        return canonical_plan(ctx)
     candidates = _candidates(ctx)
     for length in range(1, FALLBACK_MAX_LENGTH + 1):
         for combo in itertools.product(candidates, repeat=length):
@@ -89,7 +114,7 @@ def fallback_plan(ctx: PairContext) -> list[PlanStep]:
                 return steps
     logger.warning("pair %s: no basic plan passes the dry run on the perceived state; using the canonical one",
                    ctx.pair.id)
-    return [s.model_copy(update={"id": f"v{i + 1}"}) for i, s in enumerate(candidates)]
+    return canonical_plan(ctx)
 
 
 def generate_and_validate(
@@ -152,10 +177,25 @@ def generate_and_validate(
         tried = plan_json(parsed.steps) if parsed.steps and not parsed.fail else text.strip() or "(empty output)"
         history.append(HistoryEntry(tried=tried, fail=tuple(fail), guide=tuple(guide)))
         logger.debug("pair %s round %d rejected: %s", ctx.pair.id, k, "; ".join(fail))
-    steps = fallback_plan(ctx)
+    return fallback_outcome(ctx, config.fallback, attempts, calls)
+
+
+def fallback_outcome(ctx: PairContext, kind: FallbackKind, attempts: list[Attempt] | None = None,
+                     calls: list[LLMCall] | None = None) -> LoopOutcome:
+    """The fallback plan of a pair as a loop outcome (what a rejected LLM loop, or ``D=fallback-only``, returns)."""
+    steps = fallback_plan(ctx, kind)
     check = dry_run_check(steps, [], ctx)
-    plan = LocalPlan(pair_id=ctx.pair.id, nodes=steps, source=PlanSource.FALLBACK, attempts=attempts)
-    return LoopOutcome(plan=plan, calls=calls, deferred=check.deferred)
+    plan = LocalPlan(pair_id=ctx.pair.id, nodes=steps, source=PlanSource.FALLBACK, attempts=list(attempts or []))
+    return LoopOutcome(plan=plan, calls=list(calls or []), deferred=check.deferred)
 
 
-__all__ = ["FAIL_BACKEND", "LoopConfig", "LoopOutcome", "fallback_plan", "generate_and_validate"]
+__all__ = [
+    "FAIL_BACKEND",
+    "FallbackKind",
+    "LoopConfig",
+    "LoopOutcome",
+    "canonical_plan",
+    "fallback_outcome",
+    "fallback_plan",
+    "generate_and_validate",
+]

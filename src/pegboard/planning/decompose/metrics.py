@@ -1,18 +1,21 @@
 """Stage-D metrics over a set of :class:`~pegboard.model.decompose.DecomposeResult` (paper Table III's LLM
 columns plus cost): first-try success, recovery rate, extra attempts, fallbacks, LLM calls, tokens, latency.
 
-Ground truth is used only here, to score pair selection and plan minimality against the oracle.
+Ground truth is used only here, to score pair selection and plan minimality against the oracle. Perception
+names instances its own way, so scoring goes through the evaluation's association of instances to scene parts
+(:func:`pegboard.evaluation.association.associate`), which needs each scene's Observation.
 """
 
 from __future__ import annotations
 
 import statistics
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
-from pegboard.model import BASIC_ACTIONS, PlanSource, Scene
+from pegboard.model import BASIC_ACTIONS, Observation, PlanSource, Scene
 from pegboard.model.decompose import DecomposeResult
 from pegboard.world import local_plan
+from pegboard.world.goals import assign_goals, goal_spec
 
 
 @dataclass(frozen=True)
@@ -58,8 +61,10 @@ def _ratio(num: float, den: float) -> float:
     return round(num / den, 4) if den else 0.0
 
 
-def summarize(results: Sequence[DecomposeResult], scenes: Sequence[Scene] | None = None) -> DecomposeMetrics:
-    """Aggregate ``results``; with ``scenes`` (same ids) also score pair selection and oracle agreement."""
+def summarize(results: Sequence[DecomposeResult], scenes: Sequence[Scene] | None = None,
+              observations: Mapping[str, Observation] | None = None) -> DecomposeMetrics:
+    """Aggregate ``results``; with ``scenes`` and the ``observations`` they were planned from (by scene id)
+    also score pair selection and oracle agreement."""
     pairs = [p for r in results for p in r.pairs]
     n = len(pairs)
     first = sum(1 for p in pairs if p.first_try)
@@ -72,22 +77,33 @@ def summarize(results: Sequence[DecomposeResult], scenes: Sequence[Scene] | None
     latencies = sorted(c.latency_s for c in answered)
     p90 = latencies[min(len(latencies) - 1, int(0.9 * len(latencies)))] if latencies else 0.0
     selection = oracle_equal = None
-    if scenes is not None:
+    if scenes is not None and observations is not None:
+        from pegboard.evaluation.association import associate, translate_step
+
         by_id = {s.id: s for s in scenes}
         exact = 0
         equal = checked = 0
         for result in results:
             scene = by_id[result.scene_id]
-            truth = {(g.male, g.female): g for g in scene.goal_pairs}
-            chosen = {(p.pair.male, p.pair.female) for p in result.pairs}
-            exact += chosen == set(truth)
+            ids = associate(observations[result.scene_id], scene)
+            spec = goal_spec(scene)
+            # Identical parts are interchangeable: a selected pair meets a goal of its class (one-to-one).
+            chosen = {p.pair.id: (ids.get(p.pair.male, ""), ids.get(p.pair.female, "")) for p in result.pairs}
+            met = assign_goals(list(chosen.values()), spec.goals, spec.catalogue, exact_only=spec.preassembled)
+            exact += len(met) == len(spec.goals) == len(set(chosen.values()))
+            goal_of = {combo: next(g for g in spec.goals if g.id == gid) for gid, combo in met.items()}
             for p in result.pairs:
-                goal = truth.get((p.pair.male, p.pair.female))
+                goal = goal_of.get(chosen[p.pair.id])
                 if goal is None:
                     continue
-                oracle = sorted(s.describe() for s in local_plan(scene, goal).nodes if s.action in BASIC_ACTIONS)
+                # The oracle's plan for the concrete reading the selection chose, compared by catalogue ids (the
+                # oracle may pick an interchangeable twin as well).
+                concrete = goal.model_copy(update={"male": chosen[p.pair.id][0], "female": chosen[p.pair.id][1]})
+                cat = {q.id: q.catalogue_id for q in scene.parts}
+                oracle = sorted(translate_step(s, cat).describe() for s in local_plan(scene, concrete).nodes
+                                if s.action in BASIC_ACTIONS)
                 checked += 1
-                equal += sorted(s.describe() for s in p.plan.nodes) == oracle
+                equal += sorted(translate_step(translate_step(s, ids), cat).describe() for s in p.plan.nodes) == oracle
         selection = _ratio(exact, len(results))
         oracle_equal = _ratio(equal, checked)
     return DecomposeMetrics(

@@ -2,7 +2,8 @@
 
 Layout, chosen for a small base model and for llama.cpp's prefix KV-cache reuse:
 
-1. a fixed prefix (task statement, the three basic actions, four worked examples) that is byte-identical for
+1. a fixed prefix (task statement, the three basic actions, worked examples from the train split) that is
+   byte-identical for
    every call, so llama.cpp evaluates it once and reuses it;
 2. the pair's world state w_{t,j} in a compact line format;
 3. the planning history h_{t,j} (tried plan, FAIL:, GUIDE: lines of the most recent attempts);
@@ -16,9 +17,11 @@ in every slot (an ablation that shows how much the grammar helps).
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from importlib import resources
 from typing import Any
 
 from pegboard.model import BASIC_ACTIONS, ActionName, ComponentState, PartKind, PlanStep, WorldState
@@ -93,55 +96,41 @@ class HistoryEntry:
         return "\n".join([f"tried plan: {tried}", *self.fail, *self.guide])
 
 
-def _example(ws: str, plan: str, history: str = "") -> str:
-    return f"{ws}\n{history}{PLAN_CUE}{plan}\n"
+def _example(ws: str, plan: str) -> str:
+    return f"{ws}\n{PLAN_CUE}{plan}\n"
 
 
-_EXAMPLES = (
-    _example(
-        "pair: peg_7 into hole_4 (circle peg in hole)\n"
-        "male peg_7: circle peg 12.0mm visible free\n"
-        "female hole_4: circle hole 12.5mm visible aligned\n"
-        "gripper: empty at (0.30,0.00,0.25)\n"
-        "goal: inserted(peg_7,hole_4)",
-        '{"steps":[["localize","hole_4"],["localize","peg_7"],["pick","peg_7"],["insert","peg_7","hole_4"]]}',
-    ),
-    _example(
-        "pair: gear_2 onto shaft_5 (gear on shaft)\n"
-        "male gear_2: spur gear gear 8.5mm occluded free under peg_9\n"
-        "female shaft_5: circle shaft 8.0mm visible\n"
-        "gripper: empty at (0.30,0.00,0.25)\n"
-        "goal: inserted(gear_2,shaft_5)",
-        '{"steps":[["localize","gear_2"],["pick","gear_2"],["localize","shaft_5"],["insert","gear_2","shaft_5"]]}',
-    ),
-    _example(
-        "pair: peg_3 into hole_9 (square peg in hole)\n"
-        "male peg_3: square peg 10.0mm visible grasped\n"
-        "female hole_9: square hole 10.5mm visible misaligned\n"
-        "gripper: holding peg_3 at (0.30,0.00,0.25)\n"
-        "goal: inserted(peg_3,hole_9)",
-        '{"steps":[["localize","hole_9"],["insert","peg_3","hole_9"]]}',
-    ),
-    _example(
-        "pair: gear_6 onto gear_5 (gear on gear)\n"
-        "male gear_6: spur gear gear 6.5mm visible free\n"
-        "female gear_5: hub gear gear 8.5mm visible free\n"
-        "gripper: empty at (0.30,0.00,0.25)\n"
-        "goal: inserted(gear_6,gear_5)",
-        '{"steps":[["localize","gear_5"],["localize","gear_6"],["pick","gear_6"],["insert","gear_6","gear_5"]]}',
-    ),
-)
-"""Worked examples. No example shows a history: with one, gemma-3-270m copied the example's faulty tried plan
-into its first answers (2 of 12 first plans right instead of 10 of 12 on a bench100 sample)."""
+FEW_SHOT_FILE = ("data", "prompts", "few_shot.json")
+"""The worked examples, derived from the train split by :mod:`pegboard.evaluation.few_shot` and committed."""
 
-FEW_SHOT_PREFIX = INTRO + "\n" + "\n".join(_EXAMPLES) + "\n"
-"""The fixed prefix of every stage-D prompt (never formatted per call: llama.cpp reuses its KV cache)."""
+
+def load_examples() -> tuple[str, ...]:
+    """The committed worked examples as prompt text (world state, then the plan cue and the plan).
+
+    No example shows a history: with one, gemma-3-270m copied the example's faulty tried plan into its first
+    answers (found on a bench100 sample before the split discipline; not re-measured since).
+    """
+    path = resources.files("pegboard").joinpath(*FEW_SHOT_FILE)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        return tuple(_example(e["world_state"], e["plan"]) for e in doc["examples"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise RuntimeError(f"{'/'.join(FEW_SHOT_FILE)} in the pegboard package is missing or malformed ({err}); "
+                           "regenerate it with 'python -m pegboard.evaluation.few_shot'") from err
+
+
+@functools.cache
+def few_shot_prefix() -> str:
+    """The fixed prefix of every stage-D prompt (never formatted per call: llama.cpp reuses its KV cache).
+
+    Read once from the committed file (a pure function of package data, so caching it is safe)."""
+    return INTRO + "\n" + "\n".join(load_examples()) + "\n"
 
 
 def build_prompt(ws: WorldState, history: Sequence[HistoryEntry]) -> str:
     """Prefix + world state + history (oldest first) + the plan cue."""
     hist = "".join(entry.render() + "\n" for entry in history)
-    return f"{FEW_SHOT_PREFIX}{render_world_state(ws)}\n{hist}{PLAN_CUE}"
+    return f"{few_shot_prefix()}{render_world_state(ws)}\n{hist}{PLAN_CUE}"
 
 
 ROLE_TYPED = True

@@ -15,7 +15,14 @@ import time
 from pegboard.llm import CachedBackend, LLMBackend, ResponseCache
 from pegboard.model import LocalPlan, Observation, Pair, PartKind, TaskMode
 from pegboard.model.decompose import DecomposeResult, PairDecomposition
-from pegboard.planning.decompose.loop import LoopConfig, fallback_plan, generate_and_validate
+from pegboard.planning.decompose.loop import (
+    FallbackKind,
+    LoopConfig,
+    LoopOutcome,
+    fallback_outcome,
+    fallback_plan,
+    generate_and_validate,
+)
 from pegboard.planning.decompose.pairs import parse_instruction, select_pairs
 from pegboard.planning.decompose.sanity import PairContext
 from pegboard.planning.decompose.world_state import build_world_state
@@ -41,7 +48,8 @@ def pair_start_state(pair: Pair, pairs: list[Pair], s0: State, kinds: dict[str, 
     state = s0
     for pre in reversed(chain):
         ctx = PairContext(pre, state, kinds)
-        outcomes = simulate(fallback_plan(ctx), state, ctx.kinds)
+        # A state computation, not a plan: the shortest basic plan that assembles the prerequisite pair.
+        outcomes = simulate(fallback_plan(ctx, FallbackKind.BFS), state, ctx.kinds)
         if outcomes:
             state = outcomes[-1].state_after
     return state
@@ -50,15 +58,21 @@ def pair_start_state(pair: Pair, pairs: list[Pair], s0: State, kinds: dict[str, 
 def decompose_detailed(
     observation: Observation,
     instruction: str,
-    llm: LLMBackend,
+    llm: LLMBackend | None,
     *,
     cache: ResponseCache | None = None,
     mode: TaskMode | None = None,
     config: LoopConfig | None = None,
 ) -> DecomposeResult:
-    """Stage D with everything recorded: pairs, world states, plans with attempts, LLM costs, deferred needs."""
+    """Stage D with everything recorded: pairs, world states, plans with attempts, LLM costs, deferred needs.
+
+    ``llm=None`` is the no-LLM row (``D=fallback-only``): every pair gets the configured fallback plan, with
+    the same pair selection, world states and dry-run bookkeeping as the LLM path. ``mode`` is a user's
+    explicit override of the mode read from the instruction; evaluation never passes the scene's true mode.
+    """
     started = time.perf_counter()
-    backend = _with_cache(llm, cache)
+    cfg = config or LoopConfig()
+    backend = _with_cache(llm, cache) if llm is not None else None
     intent = parse_instruction(instruction, mode)
     pairs = select_pairs(observation, instruction, mode=intent.mode)
     s0 = perceived_state(observation)
@@ -67,7 +81,9 @@ def decompose_detailed(
     for pair in pairs:
         start = pair_start_state(pair, pairs, s0, kinds)
         ws = build_world_state(observation, pair, start)
-        outcome = generate_and_validate(ws, PairContext(pair, start, kinds), backend, config or LoopConfig())
+        ctx = PairContext(pair, start, kinds)
+        outcome: LoopOutcome = (generate_and_validate(ws, ctx, backend, cfg) if backend is not None
+                                else fallback_outcome(ctx, cfg.fallback))
         logger.info("%s %s: %s after %d attempt(s)", observation.scene_id, pair.id, outcome.plan.source.value,
                     len(outcome.plan.attempts))
         results.append(PairDecomposition(pair=pair, world_state=ws, plan=outcome.plan, calls=outcome.calls,
@@ -76,7 +92,8 @@ def decompose_detailed(
     llm_time = sum(c.latency_s for r in results for c in r.calls if not c.cached)
     return DecomposeResult(
         scene_id=observation.scene_id, instruction=instruction, mode=intent.mode,
-        llm=f"{backend.name}/{backend.model}", pairs=results,
+        llm=f"{backend.name}/{backend.model}" if backend is not None else f"none/fallback-{cfg.fallback.value}",
+        pairs=results,
         planning_s_excluding_llm=round(max(0.0, elapsed - llm_time), 4),
     )
 
@@ -84,7 +101,7 @@ def decompose_detailed(
 def decompose(
     observation: Observation,
     instruction: str,
-    llm: LLMBackend,
+    llm: LLMBackend | None,
     *,
     cache: ResponseCache | None = None,
     mode: TaskMode | None = None,
