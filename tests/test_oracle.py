@@ -11,7 +11,8 @@ from pegboard.model import Dependency, PairType, Scene, Suite, TaskMode
 from pegboard.scenes import SceneSpec, generate_scene
 from pegboard.world import check_global_plan, dry_run, global_plan, initial_state, local_plan, search
 from pegboard.world.actions import ground
-from pegboard.world.oracle import exhaustive_min_length, lower_bound
+from pegboard.world.goals import goal_spec
+from pegboard.world.oracle import class_lower_bound, exhaustive_min_length, lower_bound, search_exact
 from pegboard.world.state import part_kinds
 
 
@@ -93,6 +94,18 @@ def test_oracle_is_minimal_on_two_pair_scenes_deep() -> None:
 def test_heuristic_never_overestimates_along_the_optimal_path(bench100: Suite) -> None:
     for scene in bench100.scenes[:30]:
         steps = search(scene, scene.goal_pairs)
+        spec = goal_spec(scene)
+        state = initial_state(scene)
+        kinds = part_kinds(scene)
+        for k, step in enumerate(steps):
+            assert class_lower_bound(state, spec) <= len(steps) - k, (scene.id, k)
+            state = ground(step, state, kinds).apply(state)
+        assert class_lower_bound(state, spec) == 0 and spec.met(state)
+
+
+def test_exact_heuristic_never_overestimates_along_the_exact_optimal_path(bench100: Suite) -> None:
+    for scene in bench100.scenes[:30]:
+        steps = search_exact(scene, scene.goal_pairs)
         state = initial_state(scene)
         kinds = part_kinds(scene)
         for k, step in enumerate(steps):

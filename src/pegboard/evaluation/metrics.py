@@ -13,18 +13,24 @@ Table III (per pair):
 - *optimal prune*: the final local plan holds exactly the oracle's minimal local plan's steps (as a multiset
   of ``action(target, roles)``); *over-pruned* steps are oracle steps it lacks, *under-pruned* steps are steps
   it has beyond the oracle's.
+
+Plans speak perception's instance ids. Every function that compares a plan with the scene takes the
+``association`` (instance id -> scene part id, from :func:`pegboard.evaluation.association.associate`) and
+translates through it first. Goals are equivalence classes (:mod:`pegboard.world.goals`): a planner pair made
+of interchangeable twins of a goal pair's parts counts as that goal pair, one-to-one.
 """
 
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
+from pegboard.evaluation.association import translate_local_plan
 from pegboard.model import CheckReport, Dependency, GlobalPlan, LocalPlan, Pair, PlanSource, PlanStep, Scene
-from pegboard.world import ground, initial_state, local_plan, part_kinds, search, simulate
-from pegboard.world.oracle import prerequisite_pairs
-from pegboard.world.state import goal_token
+from pegboard.world import ground, initial_state, part_kinds, search, simulate
+from pegboard.world.goals import assign_goals, goal_spec
+from pegboard.world.oracle import prerequisite_pairs, search_exact
 
 
 def _signature(step: PlanStep) -> str:
@@ -59,18 +65,31 @@ class SceneMetrics:
 
 
 def scene_pair_of(scene: Scene, plan: LocalPlan) -> Pair | None:
-    """The scene pair a local plan is for: by (male, female) when the plan names them, else by pair id."""
+    """The scene pair a local plan (in scene ids) is for: the pair with its (male, female); else a goal pair,
+    then any pair, whose parts are interchangeable twins of them; else the pair with its pair id."""
     if plan.male is not None and plan.female is not None:
-        return next((p for p in scene.pairs if (p.male, p.female) == (plan.male, plan.female)), None)
+        exact = next((p for p in scene.pairs if (p.male, p.female) == (plan.male, plan.female)), None)
+        if exact is not None:
+            return exact
+        catalogue = {p.id: p.catalogue_id for p in scene.parts}
+        for candidates in (scene.goal_pairs, scene.pairs):
+            hit = assign_goals([(plan.male, plan.female)], candidates, catalogue)
+            if hit:
+                return scene.pair(next(iter(hit)))
+        return None
     return next((p for p in scene.pairs if p.id == plan.pair_id), None)
 
 
-def pair_metrics(scene: Scene, plan: LocalPlan) -> PairMetrics:
+def pair_metrics(scene: Scene, plan: LocalPlan, association: Mapping[str, str] | None = None) -> PairMetrics:
     """Table III quantities of one pair's final (augmented) local plan.
 
-    Raises ``KeyError`` when the plan is for a pair the scene does not have (a pair-selection error; count
-    those with :func:`selection_metrics`).
+    ``association`` maps the plan's instance ids to scene part ids (None: the plan already uses scene ids).
+    The pair succeeds when its goal class is met (a twin may stand in); the oracle it is compared with is the
+    minimal plan for the very parts the plan chose. Raises ``KeyError`` when the plan is for a pair the scene
+    does not have (a pair-selection error; count those with :func:`selection_metrics`).
     """
+    if association is not None:
+        plan = translate_local_plan(plan, dict(association))
     pair = scene_pair_of(scene, plan)
     if pair is None:
         raise KeyError(f"scene {scene.id} has no pair {plan.pair_id} ({plan.male} -> {plan.female})")
@@ -83,13 +102,17 @@ def pair_metrics(scene: Scene, plan: LocalPlan) -> PairMetrics:
     order = plan.topological_order()
     outcomes = simulate(order, start, kinds)
     final = outcomes[-1].state_after if outcomes else start
-    succeeded = all(not o.missing and o.error is None for o in outcomes) and goal_token(pair) in final
+    succeeded = all(not o.missing and o.error is None for o in outcomes) and goal_spec(scene, [pair]).met(final)
+    chosen = pair
+    if plan.male is not None and plan.female is not None:
+        chosen = pair.model_copy(update={"male": plan.male, "female": plan.female})
+    oracle_nodes = search_exact(scene, [chosen], start=start)
     attempts = len(plan.attempts)
     first_try = bool(plan.attempts) and plan.attempts[0].accepted
     recovered: bool | None = None
     if plan.attempts and not first_try:
         recovered = plan.source is PlanSource.LLM and any(a.accepted for a in plan.attempts)
-    oracle = Counter(_signature(s) for s in local_plan(scene, pair).nodes)
+    oracle = Counter(_signature(s) for s in oracle_nodes)
     ours = Counter(_signature(s) for s in plan.nodes)
     over = sum((oracle - ours).values())
     under = sum((ours - oracle).values())
@@ -117,16 +140,28 @@ class SelectionMetrics:
     spurious: int
 
 
-def selection_metrics(scene: Scene, plans: Sequence[LocalPlan]) -> SelectionMetrics:
-    """How the planner's selected pairs (by male/female) compare with the task's selected pairs."""
-    truth = {(p.male, p.female) for p in scene.goal_pairs}
-    chosen = {(lp.male, lp.female) for lp in plans if lp.male is not None and lp.female is not None}
+def selection_metrics(
+    scene: Scene, plans: Sequence[LocalPlan], association: Mapping[str, str] | None = None
+) -> SelectionMetrics:
+    """How the planner's selected pairs compare with the task's goal pairs, as equivalence classes.
+
+    ``association`` maps instance ids to scene part ids (None: the plans already use scene ids). A selected
+    (male, female) is correct when it is assigned to a goal pair whose parts it equals or has interchangeable
+    twins of, one-to-one (:func:`pegboard.world.goals.assign_goals`).
+    """
+    mapping = dict(association or {})
+    chosen = sorted({
+        (mapping.get(lp.male, lp.male), mapping.get(lp.female, lp.female))
+        for lp in plans if lp.male is not None and lp.female is not None
+    })
+    goals = scene.goal_pairs
+    correct = len(assign_goals(chosen, goals, {p.id: p.catalogue_id for p in scene.parts}))
     return SelectionMetrics(
         scene_id=scene.id,
         selected=len(plans),
-        correct=len(truth & chosen),
-        missed=len(truth - chosen),
-        spurious=len(chosen - truth),
+        correct=correct,
+        missed=len(goals) - correct,
+        spurious=len(chosen) - correct,
     )
 
 

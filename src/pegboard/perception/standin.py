@@ -258,10 +258,9 @@ class NoisyTruthPerception:
     @property
     def miss_rates(self) -> tuple[float, float]:
         """(rests_on, mounted_on) miss probabilities in force."""
-        rest = self.rests_miss_rate if self.rests_miss_rate is not None else relation_miss_rate(self.profile, "rests_on")
-        mount = (
-            self.mount_miss_rate if self.mount_miss_rate is not None else relation_miss_rate(self.profile, "mounted_on")
-        )
+        rest, mount = self.rests_miss_rate, self.mount_miss_rate
+        rest = relation_miss_rate(self.profile, "rests_on") if rest is None else rest
+        mount = relation_miss_rate(self.profile, "mounted_on") if mount is None else mount
         return rest, mount
 
     def observe(self, scene: Scene) -> Observation:

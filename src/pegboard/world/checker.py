@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 from pegboard.model import CheckReport, GlobalPlan, GoalStatus, Pair, PartKind, PlanStep, Scene, UnmetPrecondition
 from pegboard.world.actions import ACTION_TABLE, GroundingError, RoleSource, ground
+from pegboard.world.goals import goal_spec
 from pegboard.world.state import goal_token, initial_state, part_kinds
-from pegboard.world.tokens import State
+from pegboard.world.tokens import State, tok
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,9 @@ def dry_run(
     """Check ``steps`` against the true initial state of ``scene``.
 
     ``goals`` defaults to the task's selected pairs. ``executable`` is the paper's global executability:
-    no unmet precondition, no structural error, and every goal pair assembled at the end.
+    no unmet precondition, no structural error, and every goal pair assembled at the end, where goals are
+    equivalence classes (:mod:`pegboard.world.goals`): an interchangeable twin may stand in for a goal's part,
+    and a goal's status names the token that met it.
     """
     goal_pairs = list(scene.goal_pairs if goals is None else goals)
     gid_list = list(gids) if gids is not None else [None] * len(steps)
@@ -70,7 +73,15 @@ def dry_run(
                 )
             )
         state = out.state_after
-    goal_status = [GoalStatus(pair_id=p.id, token=str(goal_token(p)), met=goal_token(p) in state) for p in goal_pairs]
+    matching = goal_spec(scene, goal_pairs).matching(state)
+    goal_status = [
+        GoalStatus(
+            pair_id=p.id,
+            token=str(tok("inserted", *matching[p.id]) if p.id in matching else goal_token(p)),
+            met=p.id in matching,
+        )
+        for p in goal_pairs
+    ]
     return CheckReport(
         scene_id=scene.id,
         step_count=len(steps),

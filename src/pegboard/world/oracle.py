@@ -5,24 +5,37 @@ construction. The heuristic (:func:`lower_bound`) counts actions that any plan m
 admissible, so A* returns a minimal plan; tests confirm this against exhaustive breadth-first search on small
 scenes. Ties in f are broken towards deeper nodes, then by a deterministic action order, so plans are
 reproducible and the search stays near-linear on independent pairs (whose interleavings all tie).
+
+Goals are equivalence classes (:mod:`pegboard.world.goals`): every state that meets the class meets one of
+its concrete readings (which male goes into which female), so :func:`search` runs A* per reading, with
+:func:`lower_bound` of that reading as heuristic, and keeps the shortest plan (branch and bound on the
+readings' admissible bounds at the start).
 """
 
 from __future__ import annotations
 
 import heapq
 import itertools
+import logging
 from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from pegboard.model import ActionName, GlobalPlan, GlobalStep, LocalPlan, Pair, PartKind, PlanSource, PlanStep, Scene
 from pegboard.world.actions import ACTION_TABLE, GroundAction, GroundingError, RoleSource, ground, held_part, support_of
+from pegboard.world.goals import GoalSpec, goal_spec
 from pegboard.world.state import goal_token, initial_state, part_kinds
 from pegboard.world.tokens import State, Token
+
+log = logging.getLogger(__name__)
 
 DEFAULT_MAX_EXPANSIONS = 200_000
 """Search budget; bench100 scenes need a few hundred expansions each."""
 
+
+READING_MAX_EXPANSIONS = 1_000
+"""Search budget of each concrete reading after the first one searched: a reading that needs more is skipped
+(logged), so the result is minimal over the readings that finished (bench100 never skips the first)."""
 
 DEAD_END = 1 << 20
 """Heuristic value of a state from which no plan can reach the goals."""
@@ -148,6 +161,12 @@ def lower_bound(state: State, goals: Sequence[Pair]) -> int:
     return count
 
 
+def class_lower_bound(state: State, spec: GoalSpec) -> int:
+    """Admissible estimate for a goal class: the least :func:`lower_bound` over its concrete readings (every
+    state that meets the class meets one of them)."""
+    return 0 if spec.met(state) else min(lower_bound(state, reading) for reading in spec.bindings())
+
+
 def search(
     scene: Scene,
     goals: Sequence[Pair],
@@ -155,7 +174,51 @@ def search(
     start: State | None = None,
     max_expansions: int = DEFAULT_MAX_EXPANSIONS,
 ) -> list[PlanStep]:
-    """A* from ``start`` (default: the scene's true initial state) to a state where every goal holds.
+    """A shortest plan from ``start`` (default: the scene's true initial state) that meets the goal class.
+
+    Goals are equivalence classes (:mod:`pegboard.world.goals`): the plan may assemble an interchangeable twin
+    of a goal's part. Each concrete reading of the class is searched by A* (:func:`search_exact`), the exact
+    reading first and then in order of their admissible bounds at the start; a reading whose bound is not
+    below the best plan found so far is skipped (branch and bound), so the result is minimal over every reading
+    searched (see :data:`READING_MAX_EXPANSIONS`). Among equally short
+    plans the exact reading (the goals as named) wins.
+    """
+    state0 = initial_state(scene) if start is None else start
+    spec = goal_spec(scene, goals)
+    readings = spec.bindings()
+    bounds = [lower_bound(state0, reading) for reading in readings]
+    # The exact reading first (its bound is tight on the generator's scenes, so it finishes fast), then the
+    # twins by their bound.
+    order = [0, *sorted(range(1, len(readings)), key=lambda k: (bounds[k], k))]
+    best: list[PlanStep] | None = None
+    last_error: OracleError | None = None
+    for k in order:
+        if bounds[k] >= DEAD_END or (best is not None and bounds[k] >= len(best)):
+            continue
+        budget = max_expansions if best is None else min(max_expansions, READING_MAX_EXPANSIONS)
+        try:
+            steps = search_exact(scene, readings[k], start=state0, max_expansions=budget)
+        except OracleError as err:
+            if best is not None:
+                log.info("scene %s: skipped a goal reading after %d expansions", scene.id, budget)
+            last_error = err
+            continue
+        if best is None or len(steps) < len(best):
+            best = steps
+    if best is None:
+        goal_set = ", ".join(sorted(str(goal_token(p)) for p in goals))
+        raise last_error or OracleError(f"scene {scene.id}: no plan reaches the class of {goal_set}")
+    return best
+
+
+def search_exact(
+    scene: Scene,
+    goals: Sequence[Pair],
+    *,
+    start: State | None = None,
+    max_expansions: int = DEFAULT_MAX_EXPANSIONS,
+) -> list[PlanStep]:
+    """A* from ``start`` to a state where every goal token holds *exactly as named* (one concrete reading).
 
     Among equally short plans it prefers ones that finish a pair before starting the next (a step that
     continues the previous step's pair wins ties), which is both more readable and kinder to execution.
@@ -215,11 +278,11 @@ def exhaustive_min_length(scene: Scene, goals: Sequence[Pair], *, max_depth: int
     """Length of a shortest plan by plain breadth-first search (no heuristic); for verifying minimality."""
     state0 = initial_state(scene)
     grounder = _Grounder(scene)
-    goal_set = frozenset(goal_token(p) for p in goals)
+    spec = goal_spec(scene, goals)
     frontier = {state0}
     seen = {state0}
     for depth in range(max_depth + 1):
-        if any(goal_set <= s for s in frontier):
+        if any(spec.met(s) for s in frontier):
             return depth
         nxt_frontier: set[State] = set()
         for state in frontier:
@@ -259,7 +322,19 @@ def local_plan(scene: Scene, pair: Pair) -> LocalPlan:
         for step in search(scene, prereqs):
             start = ground(step, start, kinds).apply(start)
     steps = search(scene, [pair], start=start)
-    return LocalPlan(pair_id=pair.id, male=pair.male, female=pair.female, nodes=steps, source=PlanSource.ORACLE)
+    male, female = _achieved(scene, [pair], steps, start).get(pair.id, (pair.male, pair.female))
+    return LocalPlan(pair_id=pair.id, male=male, female=female, nodes=steps, source=PlanSource.ORACLE)
+
+
+def _achieved(
+    scene: Scene, goals: Sequence[Pair], steps: Sequence[PlanStep], start: State | None = None
+) -> dict[str, tuple[str, str]]:
+    """Goal pair id -> the (male, female) an oracle plan actually assembled for it (a twin may stand in)."""
+    state = initial_state(scene) if start is None else start
+    kinds = part_kinds(scene)
+    for step in steps:
+        state = ground(step, state, kinds).apply(state)
+    return goal_spec(scene, goals).matching(state)
 
 
 def _touches(step: PlanStep, pair: Pair) -> bool:
@@ -287,7 +362,13 @@ def global_plan(scene: Scene, *, planner: str = "oracle") -> GlobalPlan:
     """The minimal global sequence for the scene's task, with global ids ``pair::v<n>``."""
     goals = scene.goal_pairs
     steps = search(scene, goals)
-    owners = attribute_steps(steps, goals)
+    # Attribute steps to the pairs as assembled: where a twin stood in for a goal's part, follow the twin.
+    achieved = _achieved(scene, goals, steps)
+    concrete = [
+        g.model_copy(update=dict(zip(("male", "female"), achieved[g.id], strict=True))) if g.id in achieved else g
+        for g in goals
+    ]
+    owners = attribute_steps(steps, concrete)
     counters: dict[str, int] = {}
     out: list[GlobalStep] = []
     for step, owner in zip(steps, owners, strict=True):
