@@ -7,6 +7,10 @@
 3. S+T: each pair's oracle plan stripped to its basic actions (what a perfect basic-action stage D would
    emit), augmented by the shipped JS-Trans, merged by TOPO against the *perceived* S0_init, dry-run on the
    true scene; reported as Table A4 columns, independent vs dependent, for T0 and every A4 variant.
+   Perception names instances its own way: the oracle plans are translated to instance ids, and the merged
+   plan back to scene ids, through the evaluation's association.
+
+Table V carries the argmax rule's row (JS-Trans's simplest replacement) on the same samples.
 
 Usage::
 
@@ -21,6 +25,7 @@ import logging
 import sys
 import time
 
+from pegboard.evaluation.association import associate, translate_local_plan, translate_step
 from pegboard.model import BASIC_ACTIONS, LocalPlan
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.augment.commands import PAPER_TABLE_V_S0
@@ -29,6 +34,7 @@ from pegboard.planning.augment.network import load_shipped
 from pegboard.planning.augment.pipeline import augment
 from pegboard.planning.augment.training import TrainConfig, evaluate, train
 from pegboard.planning.topo import ABLATIONS, merge
+from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
 from pegboard.world.checker import dry_run
 from pegboard.world.oracle import local_plan
@@ -52,7 +58,9 @@ def stages_s_and_t(suite: str = "bench100", variant: str = "T0") -> dict[str, ob
     scenes = load_suite(suite).scenes
     for scene in scenes:
         obs = NoisyTruthPerception(seed=PERCEPTION_SEED).observe(scene)
-        plans = [basic_only(local_plan(scene, p)) for p in scene.goal_pairs]
+        to_scene = associate(obs, scene)
+        to_instance = {part: inst for inst, part in to_scene.items()}
+        plans = [translate_local_plan(basic_only(local_plan(scene, p)), to_instance) for p in scene.goal_pairs]
         t0 = time.perf_counter()
         augmented = augment(plans, obs, model)
         t1 = time.perf_counter()
@@ -61,7 +69,8 @@ def stages_s_and_t(suite: str = "bench100", variant: str = "T0") -> dict[str, ob
         inputs += result.input_steps
         aug_ms += 1000 * (t1 - t0)
         topo_ms += 1000 * (t2 - t1)
-        report = dry_run(scene, [s.step for s in result.plan.steps], gids=[s.gid for s in result.plan.steps])
+        report = dry_run(scene, [translate_step(s.step, to_scene) for s in result.plan.steps],
+                         gids=[s.gid for s in result.plan.steps])
         group = counts[scene.dependency.value]
         group[1] += 1
         group[0] += report.executable
@@ -90,7 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
-    out: dict[str, object] = {"table_v_s0": evaluate(load_shipped()), "paper_s0": PAPER_TABLE_V_S0}
+    out: dict[str, object] = {
+        "manifest": manifest({"suite": "bench100", "ablation": args.ablation}, {"perception": PERCEPTION_SEED}),
+        "table_v_s0": evaluate(load_shipped()), "paper_s0": PAPER_TABLE_V_S0,
+    }
     if args.ablation:
         out["table_v_s2_logits"] = evaluate(train(TrainConfig(feature_kind=FeatureKind.LOGITS)))
     out["stages_s_t"] = {variant: stages_s_and_t(variant=variant) for variant in ABLATIONS}

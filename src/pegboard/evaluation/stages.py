@@ -83,6 +83,13 @@ def augment_jstrans(plans: LocalPlanSet, observation: Observation, **_: Any) -> 
     return LocalPlanSet(scene_id=plans.scene_id, stage="S", plans=augment(plans.plans, observation))
 
 
+def augment_argmax_rule(plans: LocalPlanSet, observation: Observation, **_: Any) -> LocalPlanSet:
+    """S with JS-Trans replaced by its simplest replacement, the argmax rule (same Table III edits)."""
+    from pegboard.planning.augment.pipeline import augment_argmax_rule as rule
+
+    return LocalPlanSet(scene_id=plans.scene_id, stage="S", plans=rule(plans.plans, observation))
+
+
 def augment_identity(plans: LocalPlanSet, observation: Observation, **_: Any) -> LocalPlanSet:
     """S bypassed (ablation A2's S3: Aug(pi) = pi)."""
     return LocalPlanSet(scene_id=plans.scene_id, stage="S", plans=list(plans.plans))
@@ -108,6 +115,7 @@ def default_registry() -> StageRegistry:
     registry.register("D", "fallback-only", decompose_fallback_only)
     registry.register("S", "jstrans", augment_jstrans)
     registry.register("S", "identity", augment_identity)
+    registry.register("S", "argmax-rule", augment_argmax_rule)
     registry.register("T", "topo", topo_merge)
     return registry
 

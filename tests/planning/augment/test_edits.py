@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from pegboard.evaluation.association import associate, translate_local_plan, translate_step
 from pegboard.model import ActionName, LocalPlan, PlanStep
+from pegboard.perception import oracle_observation
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.augment import AugmentError, EditTargets, Flags, apply_edits, bind_parameters, sanitise_edges
 from pegboard.planning.augment.pipeline import augment_plan, edit_targets, suppress_align
@@ -76,9 +78,10 @@ def test_sanitise_removes_self_loops_duplicates_and_invalid_terminals() -> None:
 def test_parameter_binding_overwrites_with_current_pose() -> None:
     scene = load_suite("train").scenes[0]
     obs = NoisyTruthPerception(seed=1).observe(scene)
-    step = PlanStep(id="v1", action=ActionName.LOCALIZE, target="peg_1", params={"x_m": 9.0})
+    peg = obs.instances[0].id
+    step = PlanStep(id="v1", action=ActionName.LOCALIZE, target=peg, params={"x_m": 9.0})
     (bound,) = bind_parameters([step], obs)
-    pose = obs.instance("peg_1").pose
+    pose = obs.instance(peg).pose
     assert bound.params == {"x_m": pose.x_m, "y_m": pose.y_m, "z_m": pose.z_m, "yaw_deg": pose.yaw_deg}
     unknown = PlanStep(id="v2", action=ActionName.LOCALIZE, target="not_seen")
     assert bind_parameters([unknown], obs) == [unknown]
@@ -87,13 +90,25 @@ def test_parameter_binding_overwrites_with_current_pose() -> None:
 def test_edit_targets_and_gear_on_shaft_suppression() -> None:
     train = load_suite("train").scenes
     stacked = next(s for s in train if any(p.rests_on for p in s.parts))
-    obs = NoisyTruthPerception(seed=0).observe(stacked)
     pair = stacked.goal_pairs[0]
-    targets = edit_targets(obs, pair.male, pair.female)
-    assert targets.blockers == tuple(sorted((p.rests_on, p.id) for p in stacked.parts if p.rests_on))
+    # Blockers are what perception reported resting on the pair's parts: exact with the oracle perception...
+    exact = edit_targets(oracle_observation(stacked), pair.male, pair.female)
+    assert exact.blockers == tuple(sorted((p.rests_on, p.id) for p in stacked.parts if p.rests_on))
+    # ... and, with the stand-in's relation misses, never a relation the truth does not have.
+    obs = NoisyTruthPerception(seed=0).observe(stacked)
+    inst = _instances(obs, stacked)
+    targets = edit_targets(obs, inst[pair.male], inst[pair.female])
+    truth = {(inst[p.rests_on], inst[p.id]) for p in stacked.parts if p.rests_on}
+    assert set(targets.blockers) <= truth
     shaft = next(s for s in train if s.goal_pairs[0].type.value == "gear_on_shaft")
-    assert suppress_align(NoisyTruthPerception(seed=0).observe(shaft), shaft.goal_pairs[0].female)
-    assert not suppress_align(obs, pair.female) or pair.type.value.startswith("gear")
+    shaft_obs = NoisyTruthPerception(seed=0).observe(shaft)
+    assert suppress_align(shaft_obs, _instances(shaft_obs, shaft)[shaft.goal_pairs[0].female])
+    assert not suppress_align(obs, inst[pair.female]) or pair.type.value.startswith("gear")
+
+
+def _instances(obs, scene) -> dict[str, str]:  # type: ignore[no-untyped-def]
+    """Scene part id -> perception's instance id (the evaluation's association)."""
+    return {part: i for i, part in associate(obs, scene).items()}
 
 
 def _basic(plan: LocalPlan) -> LocalPlan:
@@ -112,12 +127,13 @@ def test_shipped_model_restores_the_supportive_actions_on_train_variants() -> No
         pair = scene.goal_pairs[0]
         oracle = local_plan(scene, pair)
         obs = NoisyTruthPerception(seed=77).observe(scene)
-        augmented = augment_plan(_basic(oracle), obs, model)
+        to_scene = associate(obs, scene)
+        augmented = augment_plan(translate_local_plan(_basic(oracle), _instances(obs, scene)), obs, model)
         want = sorted(n.action.value for n in oracle.nodes if n.action.value in ("release", "remove", "align"))
         got = sorted(n.action.value for n in augmented.nodes if n.id in augmented.supportive_added)
         if got == want:
             restored += 1
-            steps = [n for n in _topological(augmented)]
+            steps = [translate_step(n, to_scene) for n in _topological(augmented)]
             assert dry_run(scene, steps, goals=[pair]).executable, scene.id
     assert restored >= len(train) - 2
 
@@ -139,11 +155,33 @@ def test_batched_stage_equals_one_pair_at_a_time_and_marks_added_nodes() -> None
     model = load_shipped()
     scene = next(s for s in load_suite("bench100").scenes if s.id == "b100_i40")
     obs = NoisyTruthPerception(seed=0).observe(scene)
-    plans = [_basic(local_plan(scene, p)) for p in scene.goal_pairs]
+    inst = _instances(obs, scene)
+    plans = [translate_local_plan(_basic(local_plan(scene, p)), inst) for p in scene.goal_pairs]
     batched = augment(plans, obs, model)
     assert batched == [augment_plan(p, obs, model) for p in plans]
     # The gripper holds a distractor in this scene: every pair gets a release at its root.
     for plan in batched:
         (rel,) = [n for n in plan.nodes if n.action is ActionName.RELEASE]
-        assert rel.id in plan.supportive_added and rel.target == scene.held_part
+        assert rel.id in plan.supportive_added and rel.target == inst[str(scene.held_part)]
         assert not any(v == rel.id for _, v in plan.edges)
+
+
+def test_argmax_rule_reads_the_labels_and_matches_the_oracle_on_exact_perception() -> None:
+    from pegboard.planning.augment.dataset import oracle_labels
+    from pegboard.planning.augment.network import ACTIONS
+    from pegboard.planning.augment.pipeline import argmax_rule_flags
+
+    agree = total = 0
+    for scene in load_suite("train").scenes:
+        pair = scene.goal_pairs[0]
+        flags = argmax_rule_flags(oracle_observation(scene), pair.male, pair.female)
+        want = oracle_labels(scene, pair)
+        total += 1
+        agree += [getattr(flags, a) for a in ACTIONS] == [bool(v) for v in want]
+    # Exact labels make the rule right on almost every single-variant train scene; the exceptions are
+    # occlusions that need no remove (a part resting on another pair's part).
+    assert agree >= total - 3 and total == 53
+    occluded = next(s for s in load_suite("train").scenes if any(p.rests_on for p in s.parts))
+    obs = oracle_observation(occluded)
+    pair = occluded.goal_pairs[0]
+    assert argmax_rule_flags(obs, pair.male, pair.female).remove

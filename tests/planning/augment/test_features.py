@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from pegboard.evaluation.association import associate
 from pegboard.model import SEMANTIC_GROUPS
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.augment import (
@@ -75,7 +76,9 @@ def test_variant_features_flag_the_deviation() -> None:
     train = {s.id: s for s in load_suite("train").scenes}
     holding = next(s for s in train.values() if s.held_part)
     obs = NoisyTruthPerception(seed=3).observe(holding)
-    pair = holding.goal_pairs[0]
+    inst = {part: i for i, part in associate(obs, holding).items()}
+    pair = holding.goal_pairs[0].model_copy(update={"male": inst[holding.goal_pairs[0].male],
+                                                    "female": inst[holding.goal_pairs[0].female]})
     js = delta_js(pair_view(obs, pair.male, pair.female), ref)
     assert js[2] > 0.5  # the tool (gripper occupancy) diverges strongly from the empty baseline gripper
     # Delta_prob layout: role-major, SEMANTIC_GROUPS order; the tool's occupancy slot is the last group.

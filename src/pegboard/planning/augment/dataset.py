@@ -7,7 +7,9 @@ learn "square hole, so align"). Each scene is therefore also recombined with the
 gripper, renamed so ids cannot clash), with its own male starting in the gripper (as in cross-holding scenes,
 where that pair needs no release), and with its non-circular hole's rotation state flipped. Every resulting scene
 is observed under several perception seeds; the label of a pair is which supportive actions its oracle
-minimal local plan contains (``world.oracle.local_plan``).
+minimal local plan contains (``world.oracle.local_plan``). Perception names instances its own way, so a goal
+pair's instances are found through the evaluation's association of instances to scene parts (training reads
+the truth by definition; stage S itself never does).
 """
 
 from __future__ import annotations
@@ -130,10 +132,20 @@ def samples_for(
         perception = NoisyTruthPerception(profile=profile, seed=seed)
         for scene in scenes:
             obs: Observation = perception.observe(scene)
+            instance_of = instance_ids(obs, scene)
             for pair in scene.goal_pairs:
-                x = features(pair_view(obs, pair.male, pair.female), reference, kind)
+                if pair.male not in instance_of or pair.female not in instance_of:
+                    continue  # perception lost a part of this pair: stage S never sees such a pair
+                x = features(pair_view(obs, instance_of[pair.male], instance_of[pair.female]), reference, kind)
                 out.append(Sample(scene.id, pair.id, seed, x, labels[(scene.id, pair.id)]))
     return out
+
+
+def instance_ids(observation: Observation, scene: Scene) -> dict[str, str]:
+    """Scene part id -> the instance perception reported for it (parts it missed are absent)."""
+    from pegboard.evaluation.association import associate
+
+    return {part: inst for inst, part in associate(observation, scene).items()}
 
 
 def stack(samples: Sequence[Sample]) -> tuple[np.ndarray, np.ndarray]:

@@ -158,3 +158,35 @@ def augment(
         LOG.debug("pair %s: p=%s flags=%s", plan.pair_id, np.round(p, 3).tolist(), flags)
         out.append(edit_plan(plan, observation, flags, edit_targets(observation, *end, held)))
     return out
+
+
+def argmax_rule_flags(observation: Observation, male: str, female: str) -> Flags:
+    """JS-Trans's simplest replacement: the supportive flags read off the argmax group labels.
+
+    release when the gripper is seen occupied and the male is not the grasped part; remove when the male or
+    the female is seen occluded; align when the female is seen misaligned (with the same align suppression).
+    It reads the same groups as JS-Trans's Delta_JS (peg: visibility, graspable; hole: rotation, visibility;
+    tool: occupancy), so the comparison isolates what the learned mapping adds over thresholding at 0.5.
+    """
+    try:
+        view = pair_view(observation, male, female)
+    except FeatureError as err:
+        raise AugmentError(f"pair {male} -> {female}: {err}") from err
+    release = view.tool.label("occupancy") == "occupied" and view.male.label("graspable") != "grasped"
+    remove = "occluded" in (view.male.label("visibility"), view.female.label("visibility"))
+    align = "rotation" in view.female.groups and view.female.label("rotation") == "misaligned"
+    return Flags(release=release, remove=remove, align=align and not suppress_align(observation, female))
+
+
+def augment_argmax_rule(local_plans: Sequence[LocalPlan], observation: Observation) -> list[LocalPlan]:
+    """Stage S with :func:`argmax_rule_flags` instead of the learned mapper (the same Table III edits)."""
+    held = held_part(observation)
+    out: list[LocalPlan] = []
+    for plan in local_plans:
+        end = anchors(plan)
+        if end is None:
+            out.append(_unanchored(plan, observation))
+            continue
+        flags = argmax_rule_flags(observation, *end)
+        out.append(edit_plan(plan, observation, flags, edit_targets(observation, *end, held)))
+    return out

@@ -25,9 +25,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from pegboard.model import Scene
+from pegboard.model import Observation, Scene
 from pegboard.perception.standin import NoisyTruthPerception
-from pegboard.planning.augment.dataset import ROTATION_FLIP_SUFFIX, Sample, cross_paired, samples_for, stack
+from pegboard.planning.augment.dataset import (
+    ROTATION_FLIP_SUFFIX,
+    Sample,
+    cross_paired,
+    instance_ids,
+    samples_for,
+    stack,
+)
 from pegboard.planning.augment.features import FeatureKind, Reference
 from pegboard.planning.augment.network import ACTIONS, JSTransModel, JSTransNet, NetConfig
 from pegboard.planning.augment.pipeline import suppress_align
@@ -205,29 +212,55 @@ def predict_flags(model: JSTransModel, samples: Sequence[Sample], scenes: dict[s
     """Thresholded flags with the gear-on-shaft align suppression, as stage S would apply them."""
     x, _ = stack(samples)
     flags = model.flags(x)
-    obs_cache: dict[str, object] = {}
+    obs_cache: dict[str, tuple[Observation, dict[str, str]]] = {}
     align = ACTIONS.index("align")
     perception = NoisyTruthPerception(profile=training_profile(model), seed=seed)
     for k, s in enumerate(samples):
         scene = scenes[s.scene_id]
         if s.scene_id not in obs_cache:
-            obs_cache[s.scene_id] = perception.observe(scene)
-        female = scene.pair(s.pair_id).female
-        if suppress_align(obs_cache[s.scene_id], female):  # type: ignore[arg-type]
+            obs = perception.observe(scene)
+            obs_cache[s.scene_id] = (obs, instance_ids(obs, scene))
+        obs, instance_of = obs_cache[s.scene_id]
+        female = instance_of[scene.pair(s.pair_id).female]
+        if suppress_align(obs, female):
             flags[k, align] = False
     return flags
 
 
+def argmax_rule_predictions(samples: Sequence[Sample], scenes: dict[str, Scene], seed: int,
+                            profile: str) -> np.ndarray:
+    """The argmax rule's flags (:func:`~pegboard.planning.augment.pipeline.argmax_rule_flags`) on the same
+    samples, in the order of ACTIONS: JS-Trans's simplest replacement, measured in the same table."""
+    from pegboard.planning.augment.pipeline import argmax_rule_flags
+
+    perception = NoisyTruthPerception(profile=profile, seed=seed)
+    cache: dict[str, tuple[Observation, dict[str, str]]] = {}
+    rows = []
+    for s in samples:
+        scene = scenes[s.scene_id]
+        if s.scene_id not in cache:
+            obs = perception.observe(scene)
+            cache[s.scene_id] = (obs, instance_ids(obs, scene))
+        obs, instance_of = cache[s.scene_id]
+        pair = scene.pair(s.pair_id)
+        flags = argmax_rule_flags(obs, instance_of[pair.male], instance_of[pair.female])
+        rows.append([getattr(flags, a) for a in ACTIONS])
+    return np.asarray(rows, dtype=bool)
+
+
 def evaluate(model: JSTransModel, suite: str = "bench100", seed: int = TEST_SEED) -> dict[str, object]:
-    """Table V metrics on every goal pair of a suite (held out from training), oracle labels."""
+    """Table V metrics on every goal pair of a suite (held out from training), oracle labels; the argmax rule's
+    row on the same samples is under ``argmax_rule``."""
     scenes = load_suite(suite).scenes
     profile = training_profile(model)
     samples = samples_for(scenes, model.reference, [seed], kind=model.feature_kind, profile=profile)
-    flags = predict_flags(model, samples, {s.id: s for s in scenes}, seed)
+    by_id = {s.id: s for s in scenes}
+    flags = predict_flags(model, samples, by_id, seed)
     _, truth = stack(samples)
     metrics = table_v_metrics(flags, truth)
     metrics.update({"split": suite, "perception_seed": seed, "feature_kind": model.feature_kind.value,
                     "thresholds": model.thresholds})
+    metrics["argmax_rule"] = table_v_metrics(argmax_rule_predictions(samples, by_id, seed, profile), truth)
     return metrics
 
 
