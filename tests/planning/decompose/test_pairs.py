@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import random
+
 import pytest
 
-from pegboard.model import Observation, PairType, Scene, TaskMode
+from pegboard.evaluation.association import associate
+from pegboard.evaluation.metrics import selection_metrics
+from pegboard.model import LocalPlan, Observation, PairType, Pose, Scene, TaskMode
 from pegboard.planning.decompose import PairSelectionError, build_world_state, parse_instruction, select_pairs
 from pegboard.planning.decompose.pairs import match_pairs
+from pegboard.world import perceived_part
 
 
 @pytest.mark.parametrize(
@@ -38,21 +43,26 @@ def test_selection_matches_the_task_on_bench100(
 ) -> None:
     exact = 0
     for scene in bench_scenes:
+        obs = bench_observations[scene.id]
         try:
-            chosen = {(p.male, p.female) for p in select_pairs(bench_observations[scene.id], scene.task.instruction)}
+            pairs = select_pairs(obs, scene.task.instruction)
         except PairSelectionError:
             continue
-        exact += chosen == {(p.male, p.female) for p in scene.goal_pairs}
-    # Measured 98/100; the two misses are perception errors (a square peg seen as a circle peg, a peg as a shaft).
+        plans = [LocalPlan(pair_id=p.id, male=p.male, female=p.female, nodes=[]) for p in pairs]
+        row = selection_metrics(scene, plans, associate(obs, scene))
+        exact += row.missed == 0 and row.spurious == 0
+    # Measured 98/100; the misses are perception errors (a square peg seen as a circle peg, a peg as a shaft).
     assert exact >= 97
 
 
 def test_each_mode_on_real_scenes(bench_scenes: list[Scene], bench_observations: dict[str, Observation]) -> None:
     for scene in bench_scenes:
         if scene.task.mode is TaskMode.ATTRIBUTE and scene.id not in ("b100_i17", "b100_i27"):
-            pairs = select_pairs(bench_observations[scene.id], scene.task.instruction)
+            obs = bench_observations[scene.id]
+            pairs = select_pairs(obs, scene.task.instruction)
             assert len(pairs) == 1
-            assert (pairs[0].male, pairs[0].female) == (scene.goal_pairs[0].male, scene.goal_pairs[0].female)
+            plan = LocalPlan(pair_id=pairs[0].id, male=pairs[0].male, female=pairs[0].female, nodes=[])
+            assert selection_metrics(scene, [plan], associate(obs, scene)).correct == 1, scene.id
     scene = next(s for s in bench_scenes if s.task.mode is TaskMode.MACRO)
     # The same observation under a category instruction keeps only that type.
     obs = bench_observations[scene.id]
@@ -66,18 +76,68 @@ def test_each_mode_on_real_scenes(bench_scenes: list[Scene], bench_observations:
         select_pairs(obs, PAIR_PHRASE[absent])
 
 
-def test_matching_is_maximum_and_prefers_near_candidates() -> None:
-    order = ["a", "x", "b", "y", "c"]
-    # Greedy would give a->y and leave b unmatched; augmenting paths fix that.
-    candidates = {"a": ["y", "x"], "b": ["y"], "c": []}
-    assert match_pairs(candidates, order) == {"a": "x", "b": "y"}
+def _part_at(obs: Observation, inst_id: str, x_m: float, y_m: float):
+    inst = obs.instances[0]
+    return perceived_part(inst.model_copy(update={"id": inst_id, "pose": Pose(x_m=x_m, y_m=y_m)}))
+
+
+def test_matching_is_maximum_then_nearest(bench_observations: dict[str, Observation]) -> None:
+    obs = next(iter(bench_observations.values()))
+    parts = {"a": _part_at(obs, "a", 0.0, 0.0), "b": _part_at(obs, "b", 0.5, 0.0),
+             "x": _part_at(obs, "x", 0.01, 0.0), "y": _part_at(obs, "y", 0.02, 0.0)}
+    # b can only use y, so a takes x (a maximum matching).
+    assert match_pairs({"a": ["y", "x"], "b": ["y"]}, parts) == {"a": "x", "b": "y"}
+    # b can only use x: maximum cardinality beats distance, so a goes to the farther y.
+    assert match_pairs({"a": ["x", "y"], "b": ["x"]}, parts) == {"a": "y", "b": "x"}
+    # With free choice each male takes the cheaper (nearer) female.
+    far = {**parts, "b": _part_at(obs, "b", 0.021, 0.0)}
+    assert match_pairs({"a": ["x", "y"], "b": ["x", "y"]}, far) == {"a": "x", "b": "y"}
+
+
+def _shuffled_and_renamed(obs: Observation, rng: random.Random) -> tuple[Observation, dict[str, str]]:
+    """The same perceived content in another order under other names (relations renamed consistently)."""
+    order = list(obs.instances)
+    rng.shuffle(order)
+    names = [f"r{n:03d}" for n in range(len(order))]
+    rng.shuffle(names)
+    rename = {inst.id: name for inst, name in zip(order, names, strict=True)}
+    instances = [
+        inst.model_copy(update={
+            "id": rename[inst.id],
+            "rests_on": rename.get(inst.rests_on) if inst.rests_on else None,
+            "mounted_on": rename.get(inst.mounted_on) if inst.mounted_on else None,
+        })
+        for inst in order
+    ]
+    return obs.model_copy(update={"instances": instances}), rename
+
+
+def test_shuffled_instance_order_and_ids_change_no_selection(
+    bench_scenes: list[Scene], bench_observations: dict[str, Observation]
+) -> None:
+    rng = random.Random(7)
+    checked = 0
+    for scene in bench_scenes:
+        obs = bench_observations[scene.id]
+        try:
+            base = select_pairs(obs, scene.task.instruction)
+        except PairSelectionError:
+            continue
+        for _ in range(3):
+            other, rename = _shuffled_and_renamed(obs, rng)
+            again = select_pairs(other, scene.task.instruction)
+            expected = [(rename[p.male], rename[p.female], p.type) for p in base]
+            assert [(p.male, p.female, p.type) for p in again] == expected, scene.id
+            assert [p.id for p in again] == [f"{m}-{f}" for m, f, _ in expected]
+        checked += 1
+    assert checked >= 95
 
 
 def test_world_state_has_components_gripper_blockers_and_goal(
-    bench_scenes: list[Scene], bench_observations: dict[str, Observation]
+    bench_scenes: list[Scene], bench_truth_observations: dict[str, Observation]
 ) -> None:
     scene = next(s for s in bench_scenes if s.id == "b100_i01")
-    obs = bench_observations[scene.id]
+    obs = bench_truth_observations[scene.id]
     pair = next(p for p in select_pairs(obs, scene.task.instruction) if p.male == "gear_3")
     ws = build_world_state(obs, pair)
     assert ws.pair_id == pair.id and ws.goal == "inserted(gear_3,gear_2)"

@@ -2,10 +2,13 @@
 
 Candidates come from the perceived state's ``fits(m, f)`` tokens (shape family and size clearance from the
 category prior and the RGB-D size estimate), restricted to movable males and to females nothing is mounted
-on yet. A maximum matching assigns every male at most one female and vice versa. Geometrically identical
-candidates (two L hexagon holes for two L hexagon pegs) cannot be told apart by geometry; physically either
-assignment assembles, but the benchmark's goals name one, so ties prefer the female nearest to the male in
-detection order (which, for instances that keep the scene's part order, reproduces the intended pairing).
+on yet. An optimal assignment (``scipy.optimize.linear_sum_assignment``) then gives every male at most one
+female and vice versa: as many pairs as possible, and among those the least total cost, where a pair's cost
+is its size-fit residual (how far the measured clearance is from the catalogue's nominal clearance) plus its
+XY distance. Nothing depends on the instances' order or ids: rows and columns are laid out in a geometric
+order, and pairs come back in a geometric order too. Geometrically identical candidates (two L hexagon holes
+for two L hexagon pegs) are interchangeable, and the task's goals are equivalence classes, so either
+assignment is right; the distance term makes the choice the nearer one.
 
 The instruction then filters the matching: macro ("assemble everything") keeps all pairs; category
 ("square peg-in-hole") keeps pairs of that type; attribute ("smallest circle peg-in-hole") keeps the one
@@ -14,12 +17,22 @@ pair of that type whose male is smallest or largest by estimated size.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
 from pegboard.model import Observation, Pair, PairType, Part, PartKind, Shape, TaskMode
-from pegboard.scenes.catalogue import PAIR_PHRASE
+from pegboard.scenes.catalogue import CLEARANCE_MM, PAIR_PHRASE
 from pegboard.world import State, perceived_part, perceived_state, tok
+
+NOMINAL_CLEARANCE_MM = CLEARANCE_MM
+"""The catalogue's clearance between a male and its female; a pair's size-fit residual is measured from it."""
+FIT_WEIGHT_MM_PER_MM = 10.0
+"""Cost (mm of XY distance) of one mm of size-fit residual: fit dominates, distance breaks near-ties."""
+_INFEASIBLE = 1e9
 
 SMALLEST_WORDS = ("smallest", "smaller", "small", "tiniest", "minimum")
 LARGEST_WORDS = ("largest", "biggest", "larger", "bigger", "large", "big", "maximum")
@@ -86,10 +99,9 @@ def pair_id(male: str, female: str) -> str:
 
 
 def candidate_pairs(observation: Observation, state: State | None = None) -> dict[str, list[str]]:
-    """Male id -> compatible female ids from the perceived ``fits`` tokens, nearest in detection order first."""
+    """Male id -> compatible female ids from the perceived ``fits`` tokens, in geometric order of the female."""
     s0 = perceived_state(observation) if state is None else state
     parts = {inst.id: perceived_part(inst) for inst in observation.instances}
-    order = {inst.id: i for i, inst in enumerate(observation.instances)}
     occupied = {t.args[1] for t in s0 if t.key == "inserted"}
     out: dict[str, list[str]] = {}
     for m in observation.instances:
@@ -102,63 +114,67 @@ def candidate_pairs(observation: Observation, state: State | None = None) -> dic
             and pair_type_of(male, parts[f.id]) is not None
         ]
         if females:
-            out[m.id] = sorted(females, key=lambda f: _preference(order[m.id], order[f]))
+            out[m.id] = sorted(females, key=lambda f: geometric_key(parts[f]))
     return out
 
 
-def _preference(male_index: int, female_index: int) -> tuple[int, bool, int]:
-    """Sort key of a candidate female: nearest in detection order, then the one listed after the male."""
-    return (abs(female_index - male_index), female_index < male_index, female_index)
+def geometric_key(part: Part) -> tuple[float, float, float, float, str]:
+    """A sort key from what was seen (position, then size), not from ids or detection order; the id comes last
+    only to make exact geometric ties deterministic."""
+    return (part.pose.x_m, part.pose.y_m, part.pose.z_m, part.nominal_mm, part.id)
 
 
-def match_pairs(candidates: dict[str, list[str]], order: list[str]) -> dict[str, str]:
-    """A maximum bipartite matching male -> female that prefers close (male, female) pairs in detection order.
+def opening_mm(male: Part, female: Part) -> float:
+    """The width the male goes into: the hole, the gear's bore (onto a shaft) or the hub gear's stub."""
+    if male.kind is PartKind.GEAR:
+        inner = female.stub_mm if female.kind is PartKind.GEAR and female.stub_mm is not None else female.nominal_mm
+        return male.nominal_mm - inner
+    return female.nominal_mm - male.nominal_mm
 
-    First a greedy pass over all candidate edges, nearest first (see :func:`_preference`), then augmenting
-    paths (Kuhn) for males still unmatched, so the matching is maximum. Deterministic.
+
+def pair_cost(male: Part, female: Part) -> float:
+    """Assignment cost of a candidate pair: size-fit residual (weighted) plus XY distance, both in mm."""
+    residual = abs(opening_mm(male, female) - NOMINAL_CLEARANCE_MM)
+    distance = 1000.0 * math.hypot(male.pose.x_m - female.pose.x_m, male.pose.y_m - female.pose.y_m)
+    return FIT_WEIGHT_MM_PER_MM * residual + distance
+
+
+def match_pairs(candidates: dict[str, list[str]], parts: dict[str, Part]) -> dict[str, str]:
+    """A maximum matching male -> female of least total :func:`pair_cost` (``linear_sum_assignment``).
+
+    Rows (males) and columns (females) are laid out in :func:`geometric_key` order, so the result does not
+    depend on the order or the names of the instances. Deterministic.
     """
-    owner: dict[str, str] = {}
-    matched: set[str] = set()
-    index = {m: i for i, m in enumerate(order)}
-    edges = sorted(
-        (_preference(index[m], index[f]), index[m], m, f) for m, fs in candidates.items() for f in fs
-    )
-    for _, _, male, female in edges:
-        if male not in matched and female not in owner:
-            owner[female] = male
-            matched.add(male)
-
-    def augment(male: str, seen: set[str]) -> bool:
-        for female in candidates.get(male, []):
-            if female in seen:
-                continue
-            seen.add(female)
-            if female not in owner or augment(owner[female], seen):
-                owner[female] = male
-                return True
-        return False
-
-    for male in order:
-        if male in candidates and male not in set(owner.values()):
-            augment(male, set())
-    return {m: f for f, m in owner.items()}
+    males = sorted(candidates, key=lambda m: geometric_key(parts[m]))
+    females = sorted({f for fs in candidates.values() for f in fs}, key=lambda f: geometric_key(parts[f]))
+    if not males or not females:
+        return {}
+    col = {f: j for j, f in enumerate(females)}
+    cost = np.full((len(males), len(females)), _INFEASIBLE)
+    for i, m in enumerate(males):
+        for f in candidates[m]:
+            cost[i, col[f]] = pair_cost(parts[m], parts[f])
+    rows, cols = linear_sum_assignment(cost)
+    return {
+        males[i]: females[j]
+        for i, j in zip(rows.tolist(), cols.tolist(), strict=True)
+        if cost[i, j] < _INFEASIBLE
+    }
 
 
 def select_pairs(observation: Observation, instruction: str, *, mode: TaskMode | None = None) -> list[Pair]:
     """The assembly pairs the instruction asks for, as :class:`~pegboard.model.Pair` (ids ``male-female``).
 
-    Pairs are ordered by instance order of the male, with pairs whose parts perception saw occluded last (the
-    order does not constrain execution; the global stage orders steps).
+    Pairs are ordered by the male's position (:func:`geometric_key`), with pairs whose parts perception saw
+    occluded last (the order does not constrain execution; the global stage orders steps). Neither the
+    selection nor the order depends on the order or the ids of the instances.
     """
     intent = parse_instruction(instruction, mode)
     s0 = perceived_state(observation)
     parts = {inst.id: perceived_part(inst) for inst in observation.instances}
-    male_order = [inst.id for inst in observation.instances]
-    matching = match_pairs(candidate_pairs(observation, s0), male_order)
+    matching = match_pairs(candidate_pairs(observation, s0), parts)
     pairs: list[Pair] = []
-    for male in male_order:
-        if male not in matching:
-            continue
+    for male in sorted(matching, key=lambda m: geometric_key(parts[m])):
         female = matching[male]
         ptype = pair_type_of(parts[male], parts[female])
         if ptype is None:  # pragma: no cover - candidate_pairs only keeps typed combinations
@@ -169,9 +185,9 @@ def select_pairs(observation: Observation, instruction: str, *, mode: TaskMode |
     if intent.mode is TaskMode.ATTRIBUTE and pairs:
         size = {p.id: parts[p.male].nominal_mm for p in pairs}
         pick = min if intent.smallest else max
-        pairs = [pick(pairs, key=lambda p: (size[p.id], male_order.index(p.male)))]
+        pairs = [pick(pairs, key=lambda p: (size[p.id], geometric_key(parts[p.male])))]
     if not pairs:
         raise PairSelectionError(f"instruction {instruction!r} selects no assembly pair in {observation.scene_id}")
     blocked = {inst.id for inst in observation.instances if tok("clear", inst.id) not in s0}
-    pairs.sort(key=lambda p: (p.male in blocked or p.female in blocked, male_order.index(p.male)))
+    pairs.sort(key=lambda p: (p.male in blocked or p.female in blocked, geometric_key(parts[p.male])))
     return pairs
