@@ -7,6 +7,7 @@ import json
 import pytest
 from pydantic import ValidationError
 
+from pegboard.evaluation.association import associate
 from pegboard.model import (
     ARTIFACTS,
     SEMANTIC_GROUPS,
@@ -30,7 +31,8 @@ def _samples(scene: Scene) -> list:
     pair = scene.goal_pairs[0]
     lp = local_plan(scene, pair)
     gp = global_plan(scene)
-    inst = obs.instance(pair.male)
+    instance_of = {part: inst for inst, part in associate(obs, scene).items()}
+    inst = obs.instance(instance_of[pair.male])
     ws = WorldState(
         pair_id=pair.id,
         pair_type=pair.type.value,

@@ -3,16 +3,20 @@
 Table II (per scene): global success = the GlobalPlan dry-runs executable on the true scene; unmet = number of
 unmet precondition tokens in that dry run; out steps = plan length.
 
-Table III (per pair):
-- *succeeded*: the pair's final local plan achieves its goal in a dry run on the true scene (goal pairs it
-  structurally depends on assembled first, as for the oracle's local plans);
+Table III (per pair) measures stage D on its own output, before stage S, so that the language model is
+scored and not what JS-Trans or the fallback added:
+- *succeeded*: stage D produced the pair's plan itself, i.e. an LLM attempt passed the sanity check within the
+  round limit (or the plan is an oracle's); a fallback plan is a failure. This is the one definition of the
+  name, shared with :class:`pegboard.planning.decompose.metrics.DecomposeMetrics`;
 - *first-try success*: its first LLM attempt was accepted by the sanity check;
 - *recovery*: among pairs whose first attempt failed, the share that still ended with an accepted attempt
   (not the deterministic fallback);
 - *extra attempts*: attempts beyond the first;
-- *optimal prune*: the final local plan holds exactly the oracle's minimal local plan's steps (as a multiset
-  of ``action(target, roles)``); *over-pruned* steps are oracle steps it lacks, *under-pruned* steps are steps
-  it has beyond the oracle's.
+- *optimal prune*: the stage-D plan holds exactly the basic steps of the oracle's minimal plan for the same
+  parts (as a multiset of ``action(target, roles)``); *over-pruned* steps are oracle steps it lacks,
+  *under-pruned* steps are steps it has beyond the oracle's;
+- *executable after S* (a separate column, not an LLM metric): the pair's final, augmented local plan achieves
+  its goal in a dry run on the true scene (goal pairs it structurally depends on assembled first).
 
 Plans speak perception's instance ids. Every function that compares a plan with the scene takes the
 ``association`` (instance id -> scene part id, from :func:`pegboard.evaluation.association.associate`) and
@@ -27,8 +31,18 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 from pegboard.evaluation.association import translate_local_plan
-from pegboard.model import CheckReport, Dependency, GlobalPlan, LocalPlan, Pair, PlanSource, PlanStep, Scene
-from pegboard.world import ground, initial_state, part_kinds, search, simulate
+from pegboard.model import (
+    BASIC_ACTIONS,
+    CheckReport,
+    Dependency,
+    GlobalPlan,
+    LocalPlan,
+    Pair,
+    PlanSource,
+    PlanStep,
+    Scene,
+)
+from pegboard.world import ground, initial_state, part_kinds, simulate
 from pegboard.world.goals import assign_goals, goal_spec
 from pegboard.world.oracle import prerequisite_pairs, search_exact
 
@@ -44,6 +58,9 @@ class PairMetrics:
     scene_id: str
     pair_id: str
     succeeded: bool
+    """Stage D's own plan (accepted LLM attempt or oracle), not the fallback."""
+    executable_after_s: bool | None
+    """The final augmented plan achieves the goal on the truth (None when no final plan was given)."""
     attempts: int
     first_try: bool
     recovered: bool | None
@@ -80,16 +97,20 @@ def scene_pair_of(scene: Scene, plan: LocalPlan) -> Pair | None:
     return next((p for p in scene.pairs if p.id == plan.pair_id), None)
 
 
-def pair_metrics(scene: Scene, plan: LocalPlan, association: Mapping[str, str] | None = None) -> PairMetrics:
-    """Table III quantities of one pair's final (augmented) local plan.
+def pair_metrics(scene: Scene, plan: LocalPlan, association: Mapping[str, str] | None = None, *,
+                 final: LocalPlan | None = None) -> PairMetrics:
+    """Table III quantities of one pair: ``plan`` is stage D's output for it, ``final`` (optional) the same
+    pair's plan after stage S (see the module docstring for every definition).
 
-    ``association`` maps the plan's instance ids to scene part ids (None: the plan already uses scene ids).
-    The pair succeeds when its goal class is met (a twin may stand in); the oracle it is compared with is the
-    minimal plan for the very parts the plan chose. Raises ``KeyError`` when the plan is for a pair the scene
-    does not have (a pair-selection error; count those with :func:`selection_metrics`).
+    ``association`` maps the plans' instance ids to scene part ids (None: they already use scene ids). The
+    oracle a plan is compared with is the minimal plan for the very parts it chose (a twin may stand in for a
+    goal part). Raises ``KeyError`` when the plan is for a pair the scene does not have (a pair-selection
+    error; count those with :func:`selection_metrics`).
     """
-    if association is not None:
-        plan = translate_local_plan(plan, dict(association))
+    mapping = dict(association) if association is not None else None
+    if mapping is not None:
+        plan = translate_local_plan(plan, mapping)
+        final = translate_local_plan(final, mapping) if final is not None else None
     pair = scene_pair_of(scene, plan)
     if pair is None:
         raise KeyError(f"scene {scene.id} has no pair {plan.pair_id} ({plan.male} -> {plan.female})")
@@ -97,21 +118,24 @@ def pair_metrics(scene: Scene, plan: LocalPlan, association: Mapping[str, str] |
     start = initial_state(scene)
     prereqs = prerequisite_pairs(scene, pair)
     if prereqs:
-        for step in search(scene, prereqs):
+        for step in search_exact(scene, prereqs):
             start = ground(step, start, kinds).apply(start)
-    order = plan.topological_order()
-    outcomes = simulate(order, start, kinds)
-    final = outcomes[-1].state_after if outcomes else start
-    succeeded = all(not o.missing and o.error is None for o in outcomes) and goal_spec(scene, [pair]).met(final)
+    executable: bool | None = None
+    if final is not None:
+        outcomes = simulate(final.topological_order(), start, kinds)
+        end = outcomes[-1].state_after if outcomes else start
+        executable = all(not o.missing and o.error is None for o in outcomes) and goal_spec(scene, [pair]).met(end)
     chosen = pair
     if plan.male is not None and plan.female is not None:
         chosen = pair.model_copy(update={"male": plan.male, "female": plan.female})
-    oracle_nodes = search_exact(scene, [chosen], start=start)
+    oracle_nodes = [s for s in search_exact(scene, [chosen], start=start) if s.action in BASIC_ACTIONS]
     attempts = len(plan.attempts)
     first_try = bool(plan.attempts) and plan.attempts[0].accepted
     recovered: bool | None = None
     if plan.attempts and not first_try:
         recovered = plan.source is PlanSource.LLM and any(a.accepted for a in plan.attempts)
+    succeeded = plan.source is PlanSource.ORACLE or (
+        plan.source is PlanSource.LLM and any(a.accepted for a in plan.attempts))
     oracle = Counter(_signature(s) for s in oracle_nodes)
     ours = Counter(_signature(s) for s in plan.nodes)
     over = sum((oracle - ours).values())
@@ -120,6 +144,7 @@ def pair_metrics(scene: Scene, plan: LocalPlan, association: Mapping[str, str] |
         scene_id=scene.id,
         pair_id=pair.id,
         succeeded=succeeded,
+        executable_after_s=executable,
         attempts=attempts,
         first_try=first_try,
         recovered=recovered,
@@ -199,11 +224,14 @@ def table2(scenes: Sequence[SceneMetrics]) -> dict[str, float]:
 
 
 def table3(pairs: Sequence[PairMetrics]) -> dict[str, float | str]:
-    """The Table III row: pairs succeeded, first-try %, recovery %, extra attempts, optimal prune %, over/under."""
+    """The Table III row: pairs succeeded, executable after S, first-try %, recovery %, extra attempts, optimal
+    prune %, over/under (rates over pairs with LLM attempts are NaN for a row without any, e.g. the oracle)."""
     with_attempts = [p for p in pairs if p.attempts]
     needing_recovery = [p for p in with_attempts if p.recovered is not None]
+    after_s = [p.executable_after_s for p in pairs if p.executable_after_s is not None]
     return {
         "pairs_succeeded": f"{sum(p.succeeded for p in pairs)}/{len(pairs)}",
+        "pairs_executable_after_s": f"{sum(after_s)}/{len(after_s)}" if after_s else "n/a",
         "first_try_success_rate": _pct([p.first_try for p in with_attempts]),
         "recovery_rate": _pct([bool(p.recovered) for p in needing_recovery]),
         "avg_extra_attempts": _mean([p.attempts - 1 for p in with_attempts]),

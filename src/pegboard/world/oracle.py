@@ -309,7 +309,7 @@ def prerequisite_pairs(scene: Scene, pair: Pair) -> list[Pair]:
 
 
 def local_plan(scene: Scene, pair: Pair) -> LocalPlan:
-    """The minimal local plan of one pair (ground truth for the prune metrics of Table III).
+    """The minimal local plan of one pair, for exactly its own parts (ground truth for Table III's prune metrics).
 
     Planned from the true initial state for this pair's goal alone, except that goal pairs it structurally
     depends on (see :func:`prerequisite_pairs`) are first assembled by their own oracle plans: a local plan
@@ -319,11 +319,12 @@ def local_plan(scene: Scene, pair: Pair) -> LocalPlan:
     prereqs = prerequisite_pairs(scene, pair)
     if prereqs:
         kinds = part_kinds(scene)
-        for step in search(scene, prereqs):
+        for step in search_exact(scene, prereqs):
             start = ground(step, start, kinds).apply(start)
-    steps = search(scene, [pair], start=start)
-    male, female = _achieved(scene, [pair], steps, start).get(pair.id, (pair.male, pair.female))
-    return LocalPlan(pair_id=pair.id, male=male, female=female, nodes=steps, source=PlanSource.ORACLE)
+    # A local plan owns its own pair's parts: it assembles exactly them (no twin), so that local plans of
+    # different pairs never compete for one part when the global stage merges them.
+    steps = search_exact(scene, [pair], start=start)
+    return LocalPlan(pair_id=pair.id, male=pair.male, female=pair.female, nodes=steps, source=PlanSource.ORACLE)
 
 
 def _achieved(

@@ -6,6 +6,7 @@ from functools import cache
 
 import pytest
 
+from pegboard.evaluation.association import associate, translate_global_plan, translate_local_plan
 from pegboard.model import ActionName, GlobalPlan, LocalPlan, PlanStep, Scene
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.topo import (
@@ -204,9 +205,13 @@ def test_oracle_local_plans_plus_topo_execute_on_all_of_bench100() -> None:
 def test_topo_entry_point_uses_the_perceived_state() -> None:
     scene = bench()["b100_d06"]
     obs = NoisyTruthPerception(seed=0).observe(scene)
-    plan = topo(list(oracle_plans("b100_d06")), obs, scene.id)
+    # Perception names parts its own way: speak its ids to TOPO, translate back to dry-run on the truth.
+    to_scene = associate(obs, scene)
+    to_instance = {part: inst for inst, part in to_scene.items()}
+    plans = [translate_local_plan(p, to_instance) for p in oracle_plans("b100_d06")]
+    plan = topo(plans, obs, scene.id)
     assert isinstance(plan, GlobalPlan) and plan.planner == "topo" and plan.scene_id == scene.id
-    assert executable("b100_d06", plan)
+    assert executable("b100_d06", translate_global_plan(plan, to_scene))
 
 
 def test_ungroundable_step_is_kept_or_rejected_when_strict() -> None:
