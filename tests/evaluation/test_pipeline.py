@@ -7,6 +7,7 @@ from typing import Any
 
 import pytest
 
+from pegboard.evaluation.association import associate, translate_local_plan
 from pegboard.evaluation.cache import StageCache
 from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, StageChoice, StageRegistry
 from pegboard.model import GlobalPlan, GlobalStep, LocalPlanSet, Observation, Scene
@@ -29,7 +30,9 @@ class FakeStages:
 
     def d(self, observation: Observation, instruction: str, **_: Any) -> LocalPlanSet:
         self.calls["D"] += 1
-        plans = [local_plan(self.scene, p) for p in self.scene.goal_pairs]
+        # A planner speaks perception's instance ids: the oracle's plans, renamed into them.
+        to_instance = {part: inst for inst, part in associate(observation, self.scene).items()}
+        plans = [translate_local_plan(local_plan(self.scene, p), to_instance) for p in self.scene.goal_pairs]
         return LocalPlanSet(scene_id=observation.scene_id, stage="D", plans=plans)
 
     def s(self, plans: LocalPlanSet, observation: Observation, **_: Any) -> LocalPlanSet:
@@ -64,6 +67,8 @@ def _pipeline(fakes: FakeStages, cache_dir: Path, **topo_options: Any) -> Pipeli
 def test_second_run_replays_every_stage(tmp_path: Path, s0_ref_scene: Scene) -> None:
     fakes = FakeStages(s0_ref_scene)
     first = _pipeline(fakes, tmp_path).run(s0_ref_scene, run_dir=tmp_path / "run")
+    # The plan names instance ids; the dry run on the truth goes through the association.
+    assert first.global_plan is not None and all(s.step.target.startswith("obj_") for s in first.global_plan.steps)
     assert first.report is not None and first.report.executable
     assert not any(first.replayed.values())
     second = _pipeline(fakes, tmp_path).run(s0_ref_scene)
@@ -110,3 +115,28 @@ def test_unknown_backend_names_the_known_ones(tmp_path: Path) -> None:
     with pytest.raises(PipelineError, match="known: topo"):
         registry.resolve("T", "nope")
     assert registry.resolve("T", "topo").__name__ == "global_plan"
+
+
+def test_no_llm_and_oracle_rows_of_stage_d(tmp_path: Path) -> None:
+    from pegboard.evaluation.stages import c0_config, default_registry
+    from pegboard.model import PlanSource
+    from pegboard.scenes import load_suite
+
+    scene = next(s for s in load_suite("dev").scenes if s.held_part is not None)
+    c0 = c0_config()
+    registry = default_registry()
+    results = {}
+    for name in ("fallback-only", "oracle"):
+        cfg = PipelineConfig(c0.perception, StageChoice(name), c0.augment, c0.topo)
+        results[name] = Pipeline(cfg, registry, StageCache(tmp_path / name)).run(scene)
+    fallback, oracle = results["fallback-only"], results["oracle"]
+    # No language model: every pair gets the canonical four-step FallbackPlan, whatever the state.
+    assert all(p.source is PlanSource.FALLBACK and [n.action.value for n in p.nodes]
+               == ["localize", "localize", "pick", "insert"] for p in fallback.local_plans.plans)
+    # The oracle row reads the truth (and only it is given the scene): basic steps of the oracle's plans, in
+    # perception's ids.
+    assert registry.reads_truth("D", "oracle") and not registry.reads_truth("D", "fallback-only")
+    assert all(p.source is PlanSource.ORACLE for p in oracle.local_plans.plans)
+    ids = {i.id for i in oracle.observation.instances}
+    assert all(n.target in ids for p in oracle.local_plans.plans for n in p.nodes)
+    assert len(oracle.local_plans.plans) == len(scene.goal_pairs)
