@@ -1,39 +1,61 @@
-"""Planner benchmark: the paper's Table II and Table III rows for C0 on bench100, beside the paper's numbers.
+"""Planner benchmark: the paper's Table II and Table III for C0 and its simplest replacements, beside the paper.
 
-    .venv/bin/python benchmarks/bench_planner.py                 # C0 with the configured LLM (default: embedded)
-    .venv/bin/python benchmarks/bench_planner.py --limit 10      # first 10 scenes
-    .venv/bin/python benchmarks/bench_planner.py --llm openai    # any configured backend
+    .venv/bin/python benchmarks/bench_planner.py --replay                       # C0, fallback-only, oracle rows
+    .venv/bin/python benchmarks/bench_planner.py --rows fallback-only,oracle --seeds 0,1,2,3,4
+    .venv/bin/python benchmarks/bench_planner.py --suite dev --limit 10         # quick look on the dev split
 
-Language-model responses come from the response cache (the committed bench100 cache makes the embedded run
-instant); misses call the model and are added to the user cache. Stage outputs go to a fresh stage cache each
-run, so the per-stage times measure planning itself. Interrupt with Ctrl-C and rerun with the same
-``--cache-dir`` to resume: finished scenes replay from the stage cache.
+Rows (each is P -> D -> S -> T -> dry run on the true scene; only stage D differs):
+- ``C0``: stage D with the configured language model (the paper's configuration);
+- ``fallback-only``: stage D without a language model, every pair gets the canonical FallbackPlan;
+- ``fallback-bfs``: the same with the complete basic-action search as the fallback (what C0 used before);
+- ``oracle``: the basic steps of the oracle's minimal local plans (an upper bound, reads the truth).
 
-Writes ``benchmarks/results/planner_<config>.json`` and ``.md``.
+Table III is computed on stage D's output, before stage S (see :mod:`pegboard.evaluation.metrics`): a
+fallback plan is a stage-D failure. Each row runs over every perception seed given; the summary is the mean
+and a 95 % confidence interval over seeds (Student t) when there are at least two, plus a 95 % bootstrap
+interval over scenes for each seed. Language-model responses come from the response cache; ``--replay``
+makes a miss skip the scene (counted), so a row without cached responses for a seed reports what it has.
+Stage outputs go to ``--cache-dir`` (default: a fresh temp dir); rerun with the same directory after Ctrl-C
+to resume.
+
+Writes ``benchmarks/results/planner_<suite>.json`` and ``.md`` with a provenance manifest.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
+from scipy import stats
 
+from pegboard.evaluation.association import associate
 from pegboard.evaluation.cache import StageCache
-from pegboard.evaluation.metrics import pair_metrics, scene_metrics, selection_metrics, table2, table3
-from pegboard.evaluation.pipeline import Pipeline
+from pegboard.evaluation.metrics import (
+    PairMetrics,
+    SceneMetrics,
+    pair_metrics,
+    scene_metrics,
+    selection_metrics,
+    table2,
+    table3,
+)
+from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, StageChoice
 from pegboard.evaluation.stages import c0_config, default_registry
 from pegboard.io import atomic_write_text
 from pegboard.llm import CacheMissError
 from pegboard.model import CheckReport, GlobalPlan
+from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
 
 PAPER_C0_TABLE2 = {
@@ -53,142 +75,200 @@ PAPER_C0_TABLE3 = {
     "avg_under_pruned_steps": 0.00,
 }
 RESULTS_DIR = Path(__file__).parent / "results"
+ROWS = ("C0", "fallback-only", "fallback-bfs", "oracle")
+DEFAULT_ROWS = ("C0", "fallback-only", "oracle")
+BOOTSTRAP_SAMPLES = 2000
+BOOTSTRAP_SEED = 0
+CONFIDENCE = 0.95
+
+
+def row_config(row: str, *, llm: str | None, seed: int) -> PipelineConfig:
+    """The pipeline configuration of a row (C0 with stage D swapped)."""
+    c0 = c0_config(llm=llm, perception_seed=seed)
+    decompose = {
+        "C0": c0.decompose,
+        "fallback-only": StageChoice("fallback-only", {"fallback": "canonical"}),
+        "fallback-bfs": StageChoice("fallback-only", {"fallback": "bfs"}),
+        "oracle": StageChoice("oracle"),
+    }[row]
+    return PipelineConfig(perception=c0.perception, decompose=decompose, augment=c0.augment, topo=c0.topo)
+
+
+def bootstrap_ci(values: Sequence[float], *, samples: int = BOOTSTRAP_SAMPLES) -> tuple[float, float] | None:
+    """95 % percentile bootstrap interval of the mean over scenes (None for fewer than two values)."""
+    if len(values) < 2:
+        return None
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    arr = np.asarray(values, dtype=float)
+    means = arr[rng.integers(0, len(arr), size=(samples, len(arr)))].mean(axis=1)
+    lo, hi = np.percentile(means, [100 * (1 - CONFIDENCE) / 2, 100 * (1 + CONFIDENCE) / 2])
+    return round(float(lo), 2), round(float(hi), 2)
+
+
+def seed_ci(values: Sequence[float]) -> dict[str, float | None]:
+    """Mean and 95 % Student-t interval over perception seeds (half-width None for one seed)."""
+    clean = [v for v in values if not math.isnan(v)]
+    if not clean:
+        return {"mean": None, "ci95_half_width": None, "seeds": 0}
+    mean = statistics.fmean(clean)
+    half = None
+    if len(clean) >= 2:
+        t_crit = stats.t.ppf((1 + CONFIDENCE) / 2, len(clean) - 1)
+        half = float(t_crit * statistics.stdev(clean) / math.sqrt(len(clean)))
+    return {"mean": round(mean, 2), "ci95_half_width": round(half, 2) if half is not None else None,
+            "seeds": len(clean)}
+
+
+def _ratio(text: str) -> float:
+    num, den = text.split("/")
+    return 100.0 * int(num) / int(den) if int(den) else float("nan")
+
+
+def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | None,
+            progress: Progress) -> dict[str, object]:
+    """One row on one perception seed: Table II, Table III, pair selection, skipped scenes, timing."""
+    pipeline = Pipeline(row_config(row, llm=llm, seed=seed), default_registry(), cache)
+    scene_rows: list[SceneMetrics] = []
+    pair_rows: list[PairMetrics] = []
+    selection = {"expected": 0, "correct": 0, "missed": 0, "spurious": 0}
+    skipped: list[str] = []
+    errors: dict[str, str] = {}
+    task = progress.add_task(f"{row} seed {seed}", total=len(scenes))
+    started = time.perf_counter()
+    for scene in scenes:
+        try:
+            result = pipeline.run(scene)
+        except CacheMissError:
+            skipped.append(scene.id)
+            progress.advance(task)
+            continue
+        plan = result.global_plan or GlobalPlan(scene_id=scene.id, planner="failed", steps=[])
+        report = result.report or CheckReport(
+            scene_id=scene.id, step_count=0, unmet=[], goals=[], errors=[result.error or "no plan"], executable=False,
+        )
+        if result.error:
+            errors[scene.id] = result.error
+        scene_rows.append(scene_metrics(scene, plan, report))
+        ids = associate(result.observation, scene)
+        sel = selection_metrics(scene, result.local_plans.plans, ids)
+        selection["expected"] += sel.correct + sel.missed
+        selection["correct"] += sel.correct
+        selection["missed"] += sel.missed
+        selection["spurious"] += sel.spurious
+        finals = {p.pair_id: p for p in result.augmented.plans}
+        for lp in result.local_plans.plans:
+            try:
+                pair_rows.append(pair_metrics(scene, lp, ids, final=finals.get(lp.pair_id)))
+            except KeyError:
+                pass  # a spuriously selected pair: counted by the selection metrics
+        progress.advance(task)
+    per_scene_success = [100.0 * s.success for s in scene_rows]
+    return {
+        "row": row,
+        "perception_seed": seed,
+        "scenes": len(scene_rows),
+        "table2": table2(scene_rows),
+        "table2_success_bootstrap_ci95": bootstrap_ci(per_scene_success),
+        "table3": table3(pair_rows),
+        "pair_selection": selection,
+        "skipped_not_in_llm_cache": skipped,
+        "errors": errors,
+        "wall_seconds": round(time.perf_counter() - started, 1),
+    }
+
+
+def summarise(runs: list[dict[str, object]]) -> dict[str, object]:
+    """Mean and 95 % CI over seeds of the headline numbers of one row."""
+    t2 = [r["table2"] for r in runs]
+    t3 = [r["table3"] for r in runs]
+    return {
+        "seeds": [r["perception_seed"] for r in runs],
+        "success_rate_global": seed_ci([float(t["success_rate_global"]) for t in t2]),  # type: ignore[index]
+        "success_rate_independent": seed_ci([float(t["success_rate_independent"]) for t in t2]),  # type: ignore[index]
+        "success_rate_dependent": seed_ci([float(t["success_rate_dependent"]) for t in t2]),  # type: ignore[index]
+        "avg_unmet": seed_ci([float(t["avg_unmet"]) for t in t2]),  # type: ignore[index]
+        "pairs_succeeded_pct": seed_ci([_ratio(str(t["pairs_succeeded"])) for t in t3]),  # type: ignore[index]
+        "first_try_success_rate": seed_ci([float(t["first_try_success_rate"]) for t in t3]),  # type: ignore[index]
+        "optimal_prune_rate": seed_ci([float(t["optimal_prune_rate"]) for t in t3]),  # type: ignore[index]
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--suite", default="bench100")
+    parser.add_argument("--rows", default=",".join(DEFAULT_ROWS), help=f"comma-separated, from {', '.join(ROWS)}")
+    parser.add_argument("--seeds", default="0,1,2,3,4", help="perception seeds (comma-separated)")
+    parser.add_argument("--c0-seeds", default=None, help="perception seeds for C0 (default: --seeds)")
     parser.add_argument("--llm", default=None, help="LLM backend/profile name (default: configured)")
     parser.add_argument("--limit", type=int, default=None, help="only the first N scenes")
-    parser.add_argument("--perception-seed", type=int, default=0)
     parser.add_argument("--cache-dir", type=Path, default=None, help="stage cache (default: a fresh temp dir)")
-    parser.add_argument("--name", default="c0", help="name of this configuration in the results files")
-    parser.add_argument(
-        "--replay", action="store_true",
-        help="LLM responses only from the response cache; scenes with a cache miss are skipped and counted",
-    )
+    parser.add_argument("--replay", action="store_true",
+                        help="LLM responses only from the response cache; scenes with a miss are skipped and counted")
+    parser.add_argument("--out", type=Path, default=None, help="results JSON (default: results/planner_<suite>.json)")
     args = parser.parse_args(argv)
+    rows = [r.strip() for r in args.rows.split(",") if r.strip()]
+    unknown = sorted(set(rows) - set(ROWS))
+    if unknown:
+        parser.error(f"unknown rows {', '.join(unknown)}; known: {', '.join(ROWS)}")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    c0_seeds = [int(s) for s in args.c0_seeds.split(",")] if args.c0_seeds else seeds
     if args.replay:
         os.environ["PEGBOARD_LLM_CACHE_MODE"] = "replay"
 
     console = Console()
-    scenes = load_suite(args.suite).scenes[: args.limit]
-    config = c0_config(llm=args.llm, perception_seed=args.perception_seed)
-    cache_root = args.cache_dir or Path(tempfile.mkdtemp(prefix="pegboard-bench-planner-"))
-    pipeline = Pipeline(config, default_registry(), StageCache(cache_root))
-
-    scene_rows, pair_rows, selection_rows = [], [], []
-    stage_seconds: dict[str, list[float]] = {"P": [], "D": [], "S": [], "T": []}
-    llm_seconds: list[float] = []
-    calls_per_pair: list[int] = []
-    tokens_per_pair: list[int] = []
-    errors: dict[str, str] = {}
-    skipped: list[str] = []
-    progress = Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console
-    )
-    started = time.perf_counter()
+    scenes = list(load_suite(args.suite).scenes[: args.limit])
+    cache = StageCache(args.cache_dir or Path(tempfile.mkdtemp(prefix="pegboard-bench-planner-")))
+    runs: dict[str, list[dict[str, object]]] = {}
+    progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                        console=console)
     with progress:
-        task = progress.add_task("planning", total=len(scenes))
-        for scene in scenes:
-            progress.update(task, description=f"planning {scene.id}")
-            try:
-                result = pipeline.run(scene)
-            except CacheMissError:
-                skipped.append(scene.id)
-                progress.advance(task)
-                continue
-            plan = result.global_plan or GlobalPlan(scene_id=scene.id, planner="failed", steps=[])
-            report = result.report or CheckReport(
-                scene_id=scene.id, step_count=0, unmet=[], goals=[], errors=[result.error or "no plan"],
-                executable=False,
-            )
-            if result.error:
-                errors[scene.id] = result.error
-            scene_rows.append(scene_metrics(scene, plan, report))
-            selection_rows.append(selection_metrics(scene, result.augmented.plans))
-            scene_llm = 0.0
-            for lp in result.augmented.plans:
-                try:
-                    pair_rows.append(pair_metrics(scene, lp))
-                except KeyError:
-                    pass  # a spuriously selected pair: counted by the selection metrics
-                # Calls, tokens and seconds as recorded when each response was made (a replayed response keeps
-                # its original cost); only live calls count against this run's stage-D time.
-                calls_per_pair.append(sum(1 for a in lp.attempts if a.response is not None))
-                tokens_per_pair.append(sum((a.prompt_tokens or 0) + (a.completion_tokens or 0) for a in lp.attempts))
-                llm_seconds.append(sum(a.latency_s or 0.0 for a in lp.attempts))
-                scene_llm += sum(a.latency_s or 0.0 for a in lp.attempts if not a.cached)
-            for stage, seconds in result.seconds.items():
-                if not result.replayed.get(stage):
-                    # Stage D's time without the language model's own time: planning latency excluding LLM.
-                    stage_seconds[stage].append(max(0.0, seconds - scene_llm) if stage == "D" else seconds)
-            progress.advance(task)
-    wall = time.perf_counter() - started
-
-    t2, t3 = table2(scene_rows), table3(pair_rows)
-    planning_ms = [
-        1000 * (p + d + s + t)
-        for p, d, s, t in zip(
-            stage_seconds["P"], stage_seconds["D"], stage_seconds["S"], stage_seconds["T"], strict=False
-        )
-    ]
-    selection = {
-        "pairs_expected": sum(r.correct + r.missed for r in selection_rows),
-        "pairs_selected_correctly": sum(r.correct for r in selection_rows),
-        "pairs_missed": sum(r.missed for r in selection_rows),
-        "pairs_spurious": sum(r.spurious for r in selection_rows),
-    }
-    cost = {
-        "planning_ms_per_scene_median": round(statistics.median(planning_ms), 2) if planning_ms else None,
-        "stage_ms_median": {k: round(1000 * statistics.median(v), 2) if v else None for k, v in stage_seconds.items()},
-        "llm_calls_per_pair": round(statistics.mean(calls_per_pair), 2) if calls_per_pair else None,
-        "llm_tokens_per_pair": round(statistics.mean(tokens_per_pair), 1) if tokens_per_pair else None,
-        "llm_seconds_per_pair_recorded": round(statistics.mean(llm_seconds), 3) if llm_seconds else None,
-        "wall_seconds": round(wall, 1),
-    }
-    report_json = {
+        for row in rows:
+            for seed in (c0_seeds if row == "C0" else seeds):
+                runs.setdefault(row, []).append(run_row(row, seed, scenes, cache, args.llm, progress))
+    report = {
+        "manifest": manifest({"suite": args.suite, "rows": rows, "scenes": len(scenes), "llm": args.llm,
+                              "replay": args.replay},
+                             {"perception": seeds, "perception_c0": c0_seeds, "bootstrap": BOOTSTRAP_SEED}),
         "suite": args.suite,
-        "scenes": len(scenes) - len(skipped),
-        "config": {s: config.choice(s).key_config() for s in ("P", "D", "S", "T")},
-        "table2": t2,
+        "summary": {row: summarise(r) for row, r in runs.items()},
+        "runs": runs,
         "table2_paper_c0": PAPER_C0_TABLE2,
-        "table3": t3,
         "table3_paper_c0": PAPER_C0_TABLE3,
-        "pair_selection": selection,
-        "cost": cost,
-        "errors": errors,
-        "skipped_not_in_llm_cache": skipped,
-        "stage_cache": str(cache_root),
     }
-    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(RESULTS_DIR / f"planner_{args.name}.json", json.dumps(report_json, indent=2) + "\n")
-    atomic_write_text(RESULTS_DIR / f"planner_{args.name}.md", _markdown(report_json))
-
-    table = Table("metric", "pegboard", "paper C0", box=None)
-    for key, value in t2.items():
-        table.add_row(key, str(value), str(PAPER_C0_TABLE2.get(key, "")))
-    for key, value in t3.items():
-        table.add_row(key, str(value), str(PAPER_C0_TABLE3.get(key, "")))
-    console.print(table)
-    console.print(json.dumps({"pair_selection": selection, "cost": cost}, indent=1))
+    out = args.out or RESULTS_DIR / f"planner_{args.suite}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, json.dumps(report, indent=1) + "\n")
+    atomic_write_text(out.with_suffix(".md"), markdown(report))
+    console.print(markdown(report))
     return 0
 
 
-def _markdown(r: dict) -> str:
-    lines = [
-        f"# Planner benchmark: {r['suite']} ({r['scenes']} scenes)",
-        "",
-        "Produced by `benchmarks/bench_planner.py`. Configuration: "
-        + ", ".join(f"{k}={v['backend']}" for k, v in r["config"].items()),
-        "",
-        "| Table II | pegboard | paper C0 |",
-        "|---|---|---|",
-    ]
-    lines += [f"| {k} | {v} | {r['table2_paper_c0'].get(k, '')} |" for k, v in r["table2"].items()]
-    lines += ["", "| Table III | pegboard | paper C0 |", "|---|---|---|"]
-    lines += [f"| {k} | {v} | {r['table3_paper_c0'].get(k, '')} |" for k, v in r["table3"].items()]
-    lines += ["", "Pair selection: " + json.dumps(r["pair_selection"]), "", "Cost: " + json.dumps(r["cost"]), ""]
+def _fmt(ci: dict[str, float | None]) -> str:
+    if ci["mean"] is None:
+        return "n/a"
+    return f"{ci['mean']}" + (f" ± {ci['ci95_half_width']}" if ci["ci95_half_width"] is not None else "")
+
+
+def markdown(r: dict) -> str:
+    """The report as markdown tables (mean ± 95 % CI half-width over seeds; seed 0's full rows below)."""
+    lines = [f"# Planner benchmark: {r['suite']}", "", "Produced by `benchmarks/bench_planner.py`. "
+             "Mean ± 95 % CI half-width over perception seeds (no ± with one seed).", "",
+             "| row | seeds | global success % | independent % | dependent % | avg unmet | stage-D pairs succeeded % "
+             "| first-try % | optimal prune % |", "|---|---|---|---|---|---|---|---|---|"]
+    for row, s in r["summary"].items():
+        lines.append(f"| {row} | {len(s['seeds'])} | {_fmt(s['success_rate_global'])} | "
+                     f"{_fmt(s['success_rate_independent'])} | {_fmt(s['success_rate_dependent'])} | "
+                     f"{_fmt(s['avg_unmet'])} | {_fmt(s['pairs_succeeded_pct'])} | "
+                     f"{_fmt(s['first_try_success_rate'])} | {_fmt(s['optimal_prune_rate'])} |")
+    lines += ["", "| paper C0 | | 97.0 | 97.4 | 95.65 | 0.03 | 100 | 91.18 | 100 |", ""]
+    for row, runs in r["runs"].items():
+        first = runs[0]
+        lines += [f"## {row}, perception seed {first['perception_seed']} ({first['scenes']} scenes)", "",
+                  "Table II: " + json.dumps(first["table2"]),
+                  f"(global success 95 % bootstrap CI over scenes: {first['table2_success_bootstrap_ci95']})", "",
+                  "Table III: " + json.dumps(first["table3"]), "",
+                  "Pair selection: " + json.dumps(first["pair_selection"]),
+                  f"Skipped (LLM cache miss): {len(first['skipped_not_in_llm_cache'])}", ""]
     return "\n".join(lines)
 
 

@@ -3,17 +3,35 @@
 from __future__ import annotations
 
 from pegboard.evaluation.metrics import pair_metrics, scene_metrics, table2, table3
-from pegboard.model import ActionName, Attempt, LocalPlan, PlanSource, PlanStep, Suite
+from pegboard.model import BASIC_ACTIONS, ActionName, Attempt, LocalPlan, PlanSource, PlanStep, Suite
 from pegboard.world import check_global_plan, global_plan, local_plan
 
 
+def _basic(plan: LocalPlan) -> LocalPlan:
+    return plan.model_copy(update={"nodes": [n for n in plan.nodes if n.action in BASIC_ACTIONS], "edges": []})
+
+
 def test_oracle_local_plans_are_optimal_and_succeed(bench100: Suite) -> None:
-    rows = [pair_metrics(scene, local_plan(scene, pair)) for scene in bench100.scenes[:25] for pair in scene.goal_pairs]
+    # Stage D's output is basic actions: the oracle's basic steps are optimal; its full plan is executable.
+    rows = []
+    for scene in bench100.scenes[:25]:
+        for pair in scene.goal_pairs:
+            oracle = local_plan(scene, pair)
+            rows.append(pair_metrics(scene, _basic(oracle), final=oracle))
     t3 = table3(rows)
     total = len(rows)
-    assert t3["pairs_succeeded"] == f"{total}/{total}"
+    assert t3["pairs_succeeded"] == f"{total}/{total}" and t3["pairs_executable_after_s"] == f"{total}/{total}"
     assert t3["optimal_prune_rate"] == 100.0
     assert t3["avg_over_pruned_steps"] == 0.0 and t3["avg_under_pruned_steps"] == 0.0
+
+
+def test_a_fallback_plan_is_a_stage_d_failure_even_when_it_is_right(s0_ref_scene) -> None:
+    pair = s0_ref_scene.goal_pairs[0]
+    oracle = local_plan(s0_ref_scene, pair)
+    fallback = oracle.model_copy(update={"source": PlanSource.FALLBACK,
+                                         "attempts": [Attempt(index=i, fail=["FAIL: x"]) for i in range(1, 6)]})
+    m = pair_metrics(s0_ref_scene, fallback, final=oracle)
+    assert (m.succeeded, m.executable_after_s, m.optimal) == (False, True, True)
 
 
 def test_extra_and_missing_steps_are_counted(s0_ref_scene) -> None:
@@ -22,11 +40,11 @@ def test_extra_and_missing_steps_are_counted(s0_ref_scene) -> None:
     extra = oracle.model_copy(
         update={"nodes": [PlanStep(id="x", action=ActionName.LOCALIZE, target=pair.female), *oracle.nodes]}
     )
-    m = pair_metrics(s0_ref_scene, extra)
-    assert (m.succeeded, m.optimal, m.over_pruned, m.under_pruned) == (True, False, 0, 1)
+    m = pair_metrics(s0_ref_scene, extra, final=extra)
+    assert (m.executable_after_s, m.optimal, m.over_pruned, m.under_pruned) == (True, False, 0, 1)
     missing = oracle.model_copy(update={"nodes": oracle.nodes[1:]})
-    m = pair_metrics(s0_ref_scene, missing)
-    assert (m.succeeded, m.over_pruned, m.under_pruned) == (False, 1, 0)
+    m = pair_metrics(s0_ref_scene, missing, final=missing)
+    assert (m.executable_after_s, m.over_pruned, m.under_pruned) == (False, 1, 0)
 
 
 def test_attempt_bookkeeping(s0_ref_scene) -> None:

@@ -81,12 +81,23 @@ class StageRegistry:
     """Stage -> backend name -> ``"module:function"`` entry point (or a callable, for tests)."""
 
     entries: dict[str, dict[str, str | Callable[..., Any]]] = field(default_factory=lambda: {s: {} for s in STAGES})
+    truth_readers: set[tuple[str, str]] = field(default_factory=set)
+    """(stage, backend) pairs that are oracles: they also receive the true ``scene`` (upper-bound rows only)."""
 
-    def register(self, stage: str, name: str, target: str | Callable[..., Any]) -> None:
-        """Add (or replace) a backend for a stage."""
+    def register(self, stage: str, name: str, target: str | Callable[..., Any], *, reads_truth: bool = False) -> None:
+        """Add (or replace) a backend for a stage; ``reads_truth`` marks an oracle backend, which is called with
+        the true scene as the keyword ``scene`` (and whose cache key includes it)."""
         if stage not in STAGES:
             raise ValueError(f"unknown stage {stage!r}; stages are {', '.join(STAGES)}")
         self.entries[stage][name] = target
+        if reads_truth:
+            self.truth_readers.add((stage, name))
+        else:
+            self.truth_readers.discard((stage, name))
+
+    def reads_truth(self, stage: str, name: str) -> bool:
+        """Whether a backend is an oracle that reads the true scene."""
+        return (stage, name) in self.truth_readers
 
     def resolve(self, stage: str, name: str) -> Callable[..., Any]:
         """Import and return a backend's callable; the error names the known backends."""
@@ -178,8 +189,10 @@ class Pipeline:
         perceive = self.registry.resolve("P", cfg.perception.backend)
         obs = self._cached("P", Observation, [scene], lambda: perceive(scene, **cfg.perception.options), t, r)
         decompose = self.registry.resolve("D", cfg.decompose.backend)
+        truth = {"scene": scene} if self.registry.reads_truth("D", cfg.decompose.backend) else {}
         local = self._cached(
-            "D", LocalPlanSet, [obs, task], lambda: decompose(obs, task, **cfg.decompose.options), t, r
+            "D", LocalPlanSet, [obs, task, *truth.values()],
+            lambda: decompose(obs, task, **truth, **cfg.decompose.options), t, r,
         )
         augment = self.registry.resolve("S", cfg.augment.backend)
         aug = self._cached("S", LocalPlanSet, [local, obs], lambda: augment(local, obs, **cfg.augment.options), t, r)

@@ -54,6 +54,29 @@ def decompose_fallback_only(observation: Observation, instruction: str, *, fallb
                                                                  fallback=_fallback_kind(fallback)))
 
 
+def decompose_oracle(observation: Observation, instruction: str, *, scene: Scene, **_: Any) -> LocalPlanSet:
+    """D as an oracle (an upper-bound row, never a result of the system): the basic steps of the oracle's
+    minimal local plan of every goal pair of the scene's task, in perception's ids (through the evaluation's
+    association). A goal pair with a part perception did not report is left out, as no planner could plan it.
+    The instruction is not read: the oracle knows the task."""
+    from pegboard.evaluation.association import associate, translate_local_plan
+    from pegboard.model import BASIC_ACTIONS
+    from pegboard.world.oracle import local_plan
+
+    instance_of = {part: inst for inst, part in associate(observation, scene).items()}
+    plans = []
+    for pair in scene.goal_pairs:
+        oracle = local_plan(scene, pair)
+        male, female = oracle.male or pair.male, oracle.female or pair.female
+        if male not in instance_of or female not in instance_of:
+            continue
+        basic = oracle.model_copy(update={"nodes": [n for n in oracle.nodes if n.action in BASIC_ACTIONS],
+                                          "edges": [], "male": male, "female": female,
+                                          "pair_id": f"{instance_of[male]}-{instance_of[female]}"})
+        plans.append(translate_local_plan(basic, instance_of))
+    return LocalPlanSet(scene_id=observation.scene_id, stage="D", plans=plans)
+
+
 def _fallback_kind(name: str) -> Any:
     from pegboard.planning.decompose.loop import FallbackKind
 
@@ -113,6 +136,7 @@ def default_registry() -> StageRegistry:
     registry.register("P", "noisy-truth", perceive_noisy_truth)
     registry.register("D", "llm", decompose_llm)
     registry.register("D", "fallback-only", decompose_fallback_only)
+    registry.register("D", "oracle", decompose_oracle, reads_truth=True)
     registry.register("S", "jstrans", augment_jstrans)
     registry.register("S", "identity", augment_identity)
     registry.register("S", "argmax-rule", augment_argmax_rule)
