@@ -6,6 +6,10 @@ Usage::
     python benchmarks/bench_execution.py trials --per-subgroup 2 --out trials.json
     python benchmarks/bench_execution.py trials --run-dir runs/trials --shard 0/2 &   # two workers share
     python benchmarks/bench_execution.py trials --run-dir runs/trials --shard 1/2     # the suite, resumably
+    python benchmarks/bench_execution.py trials --run-dir runs/trials --out benchmarks/results/trials60.json
+
+Trials run under the sensing boundary on the oracle observation with oracle plans: the "execution upper
+bound (oracle perception + oracle plans)" row, with no plan repair unless ``--repair``.
     python benchmarks/bench_execution.py spiral --clearances 0.5 1 2 --errors 0 2 4 6 8 --repeats 1
 
 Everything runs on simulated time; wall times depend on the machine's load (report the core count with them).
@@ -27,11 +31,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 
 from pegboard.execution.cell import build_cell  # noqa: E402
+from pegboard.execution.executor import ExecuteOptions  # noqa: E402
+from pegboard.execution.interface import RobotInterface  # noqa: E402
+from pegboard.execution.oracle import SimOracle  # noqa: E402
 from pegboard.execution.runtime import CellRuntime, drive  # noqa: E402
 from pegboard.execution.skills import Belief, Skills  # noqa: E402
 from pegboard.execution.trials import run_trials, trial_suite  # noqa: E402
 from pegboard.execution.vision import WristCamera  # noqa: E402
 from pegboard.model import Pair, PairType, Part, PartKind, Pose, Scene, Shape, Task, TaskMode  # noqa: E402
+from pegboard.perception import oracle_observation  # noqa: E402
 from pegboard.scenes import load_suite  # noqa: E402
 from pegboard.scenes.catalogue import CATALOGUE  # noqa: E402
 
@@ -83,7 +91,10 @@ def bench_spiral(clearances: list[float], errors: list[float], repeats: int, see
                 scene, catalogue = _spiral_scene(clearance)
                 cell = build_cell(scene, catalogue=catalogue)  # type: ignore[arg-type]
                 rt = CellRuntime(cell, seed=rep)
-                sk = Skills(rt, WristCamera(cell), Belief())
+                obs = oracle_observation(scene)
+                camera = WristCamera(cell)
+                sk = Skills(RobotInterface.for_cell(rt, camera, obs), Belief.from_observation(obs, None))
+                oracle = SimOracle(scene, cell)
                 drive(rt, rt.wait(0.3))
                 for gen in (sk.localize("hole_1"), sk.localize("peg_1"), sk.pick("peg_1")):
                     if not drive(rt, gen).ok:  # type: ignore[union-attr]
@@ -94,11 +105,13 @@ def bench_spiral(clearances: list[float], errors: list[float], repeats: int, see
                 loc.y_m += err / 1000 * math.sin(a)
                 t0 = cell.time
                 result = drive(rt, sk.insert("peg_1", "hole_1"), timeout_s=120)
+                seated = oracle.verdict(scene.pairs[0]).assembled
                 rows.append({"clearance_mm": clearance, "xy_error_mm": err, "repeat": rep,
-                             "success": float(result.ok),  # type: ignore[union-attr]
+                             "success": float(result.ok and seated),  # type: ignore[union-attr]
+                             "sensed_success": float(result.ok),  # type: ignore[union-attr]
                              "insert_sim_s": round(cell.time - t0, 2),
                              "spiral_radius_mm": round(result.detail.get("spiral_radius_mm", 0.0), 2)})  # type: ignore[union-attr]
-                sk.camera.close()
+                camera.close()
                 logger.info("spiral %s", rows[-1])
     return rows
 
@@ -116,6 +129,7 @@ def main() -> None:
                    help="keep one record per finished trial here; a rerun resumes (and reports) from it")
     t.add_argument("--shard", default="0/1", help="I/N: run every N-th trial starting at I (parallel workers)")
     t.add_argument("--out", type=Path, default=None)
+    t.add_argument("--repair", action="store_true", help="compile the explicit repair node (off: no repair)")
     s = sub.add_parser("spiral")
     s.add_argument("--clearances", type=float, nargs="+", default=[0.5, 1.0, 2.0])
     s.add_argument("--errors", type=float, nargs="+", default=[0.0, 2.0, 4.0, 6.0, 8.0])
@@ -127,7 +141,10 @@ def main() -> None:
         out: object = bench_rtf(args.seconds)
     elif args.cmd == "trials":
         index, count = (int(v) for v in args.shard.split("/"))
-        report, _ = run_trials(trial_suite(args.per_subgroup), run_dir=args.run_dir, shard=(index, count))
+        options = ExecuteOptions(repair=args.repair)
+        report, _ = run_trials(trial_suite(args.per_subgroup), options=options, run_dir=args.run_dir,
+                               shard=(index, count))
+        report = report.model_copy(update={"repair": args.repair})
         out = report.model_dump(mode="json")
     else:
         out = bench_spiral(args.clearances, args.errors, args.repeats, args.seed)

@@ -338,10 +338,11 @@ def demo(
         from pegboard.execution.commands import execute as run_execute
 
         scene_file, plan_file = run_dir / "scene.json", run_dir / "global_plan.json"
+        observation_file = run_dir / "observation.json"
         atomic_write_text(scene_file, s.model_dump_json(indent=2) + "\n")
         out.print()
-        out.print("X  executing in the simulated UR3 cell (MuJoCo) ...")
-        run_execute(scene_file, plan_file)
+        out.print("X  executing in the simulated UR3 cell (MuJoCo) on the pipeline's observation ...")
+        run_execute(scene_file, plan_file, observation_file=observation_file)
     out.print(f"stage artifacts in {run_dir}")
 
 
@@ -407,14 +408,20 @@ def execute(
     video: Annotated[Path | None, typer.Option(help="Record an mp4 (cell and wrist cameras).")] = None,
     trace: Annotated[Path | None, typer.Option(help="Write the tick-by-tick trace and F/T stream (JSON).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of sensor noise.")] = 0,
+    observation: Annotated[Path | None, typer.Option(
+        "--observation", help="Observation JSON the plan was made from (default: the oracle observation).")] = None,
+    repair: Annotated[bool, typer.Option("--repair/--no-repair",
+                                         help="Compile the explicit, counted repair node (off by default).")] = False,
 ) -> None:
     """Execute a global plan as a behaviour tree of force-aware skills in the simulated UR3 cell.
 
+    The robot side sees only the Observation and the plan; the scene builds the simulated cell and judges.
     Exit 0 when every goal pair ends assembled in the simulator's true state, 1 when not.
     """
     from pegboard.execution.commands import execute as run_execute
 
-    result = run_execute(scene_file, plan_file, video=video, trace=trace, seed=seed)
+    result = run_execute(scene_file, plan_file, video=video, trace=trace, seed=seed, observation_file=observation,
+                         repair=repair)
     raise typer.Exit(0 if result.success else EXIT_NOT_EXECUTABLE)
 
 

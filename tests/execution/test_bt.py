@@ -24,9 +24,10 @@ from pegboard.execution.cell import Cell
 from pegboard.execution.executor import ExecuteOptions, execute_plan
 from pegboard.execution.runtime import SAFETY_FORCE_N
 from pegboard.model import ActionName, PlanStep, Shape, SizeClass
+from pegboard.perception import oracle_observation
 from pegboard.world.actions import ACTION_TABLE
 from pegboard.world.oracle import global_plan
-from pegboard.world.state import initial_state, part_kinds
+from pegboard.world.perceived import perceived_kinds, perceived_state
 from pegboard.world.tokens import tok
 
 if TYPE_CHECKING:
@@ -34,9 +35,15 @@ if TYPE_CHECKING:
 
 
 def _ctx(scene):  # type: ignore[no-untyped-def]
-    # Symbolic checks need no simulator.
-    return ExecutionContext(scene=scene, skills=None, symbolic=initial_state(scene),  # type: ignore[arg-type]
-                            kinds=part_kinds(scene))
+    # Symbolic checks need no simulator; the belief starts from the (oracle) observation.
+    obs = oracle_observation(scene)
+    return ExecutionContext(skills=None, symbolic=perceived_state(obs),  # type: ignore[arg-type]
+                            kinds=perceived_kinds(obs))
+
+
+def _run(scene, plan=None, options=None, frame_hook=None):  # type: ignore[no-untyped-def]
+    return execute_plan(scene, oracle_observation(scene), plan or global_plan(scene), options or ExecuteOptions(),
+                        frame_hook=frame_hook)
 
 
 def test_tree_has_one_guarded_retrying_subtree_per_step(scenes: SceneFactory) -> None:
@@ -59,6 +66,12 @@ def test_preconditions_come_from_the_action_table(scenes: SceneFactory) -> None:
     assert set(missing) == {tok("holding", "peg_1"), tok("localized", "hole_1")}
     # Exactly the action table's templates, grounded.
     assert {t.key for t in missing} <= {tpl.key for tpl in ACTION_TABLE[ActionName.INSERT].pre}
+
+
+def test_tree_has_no_repair_node_unless_asked(scenes: SceneFactory) -> None:
+    plan = global_plan(scenes.peg())
+    assert "repair" not in render_text(compile_tree(plan))
+    assert "repair: missing preconditions" in render_text(compile_tree(plan, repair=True))
 
 
 def test_repairs_are_found_from_action_effects(scenes: SceneFactory) -> None:
@@ -86,7 +99,7 @@ def test_sim_timeout_reads_the_simulated_clock_not_the_wall() -> None:
 
 def test_oracle_plan_executes_to_an_assembled_state(scenes: SceneFactory) -> None:
     scene = scenes.peg(Shape.SQUARE)
-    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(record_trace=True))
+    trace = _run(scene, None, ExecuteOptions(record_trace=True))
     assert trace.success, trace.cause
     assert all(s.status.value == "success" for s in trace.steps)
     assert trace.pairs[0].assembled
@@ -104,7 +117,7 @@ clearance only passes below about 1.3 degrees, so it lands on the rim."""
 @pytest.mark.slow
 def test_gear_goes_onto_a_premounted_hub_gear(scenes: SceneFactory) -> None:
     scene = scenes.gear_on_gear()
-    trace = execute_plan(scene, global_plan(scene), ExecuteOptions())
+    trace = _run(scene, None, ExecuteOptions())
     assert trace.success, trace.cause
     assert trace.pairs[0].seated_fraction > 0.9
 
@@ -126,7 +139,7 @@ def test_ft_overload_from_a_collision_stops_the_skill_and_recovers(scenes: Scene
         active = bool(hit) and t - hit[0] < 0.02
         cell.data.xfrc_applied[cell.gripper_body, :3] = (120.0, 0.0, 0.0) if active else (0.0, 0.0, 0.0)
 
-    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(), frame_hook=collide)
+    trace = _run(scene, None, ExecuteOptions(), frame_hook=collide)
     assert hit
     assert trace.success, trace.cause
     assert trace.recoveries == 1 and trace.peak_force_n > SAFETY_FORCE_N
@@ -139,7 +152,7 @@ def test_jam_under_a_lowered_threshold_latches_the_stop_and_gives_up(scenes: Sce
     # The latch path on a sustained contact (not a spike): the peg lands on the rim of a hole turned beyond
     # the clearance, and a threshold below the push force stops every attempt.
     scene = scenes.peg(Shape.SQUARE, SizeClass.L, hole_yaw=JAM_YAW_DEG)
-    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(safety_force_n=8.0, max_reentries=1))
+    trace = _run(scene, None, ExecuteOptions(safety_force_n=8.0, max_reentries=1))
     assert not trace.success
     insert = next(s for s in trace.steps if s.action == "insert")
     assert insert.status.value == "failure" and "F/T limit" in (insert.cause or "")
@@ -149,7 +162,9 @@ def test_jam_under_a_lowered_threshold_latches_the_stop_and_gives_up(scenes: Sce
     assert not trace.pairs[0].assembled
 
 
-def test_knocked_out_part_is_caught_by_the_drop_guard_and_repicked(scenes: SceneFactory) -> None:
+def test_knocked_out_part_is_caught_by_the_drop_guard_and_repicked_by_the_repair_node(scenes: SceneFactory) -> None:
+    # After the drop the believed state has lost localized(peg_1); without repair the re-entered pick fails
+    # its precondition. The explicit repair node (opt-in) re-localizes it, searching from where it was lost.
     scene = scenes.peg()
     knocked = []
 
@@ -165,10 +180,10 @@ def test_knocked_out_part_is_caught_by_the_drop_guard_and_repicked(scenes: Scene
             cell.data.qvel[dof:dof + 6] = 0.0
             knocked.append(t)
 
-    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(), frame_hook=knock)
+    trace = _run(scene, None, ExecuteOptions(repair=True), frame_hook=knock)
     assert knocked
     assert trace.success, trace.cause
-    assert trace.recoveries >= 1
+    assert trace.recoveries >= 1 and trace.repairs >= 1
     assert any(s.attempts >= 2 for s in trace.steps)
 
 
@@ -181,7 +196,7 @@ def test_instability_ends_the_trial_as_a_recorded_failure(scenes: SceneFactory, 
             cell.data.qvel[0] = np.nan
 
     scene = scenes.peg()
-    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(), frame_hook=blow_up)
+    trace = _run(scene, None, ExecuteOptions(), frame_hook=blow_up)
     assert not trace.success
     assert "instability" in (trace.cause or "")
     assert trace.sim_time_s < 2.0
@@ -200,7 +215,7 @@ def test_a_jam_aborts_cleanly_after_the_spiral_is_exhausted(scenes: SceneFactory
             cell.model.body_quat[bid] = [math.cos(math.radians(12.5)), 0.0, 0.0, math.sin(math.radians(12.5))]
             turned.append(t)
 
-    trace = execute_plan(scene, global_plan(scene), ExecuteOptions(max_reentries=0), frame_hook=turn_hole)
+    trace = _run(scene, None, ExecuteOptions(max_reentries=0), frame_hook=turn_hole)
     assert not trace.success
     insert = next(s for s in trace.steps if s.action == "insert")
     assert "spiral search found no opening" in (insert.cause or "")

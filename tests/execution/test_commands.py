@@ -12,6 +12,7 @@ from pegboard.execution.executor import validate_plan
 from pegboard.io import InputError, load_model, write_model
 from pegboard.model import GlobalPlan, GlobalStep, PlanStep
 from pegboard.model.trace import ExecutionTrace
+from pegboard.perception import oracle_observation
 from pegboard.world.oracle import global_plan
 
 if TYPE_CHECKING:
@@ -43,7 +44,7 @@ def test_plan_binding_a_role_to_the_wrong_kind_is_rejected(scenes: SceneFactory)
     step = PlanStep(id="v9", action="insert", target="peg_1", params={"into": "gripper"})
     bad = GlobalPlan(scene_id=scene.id, planner="x", steps=[GlobalStep(gid="p1::v9", pair_id="p1", step=step)])
     with pytest.raises(InputError, match="role f"):
-        validate_plan(scene, bad)
+        validate_plan(oracle_observation(scene), bad)
     del plan
 
 
@@ -64,6 +65,7 @@ def test_execute_prints_the_verdict_and_writes_a_trace(scenes: SceneFactory, tmp
     assert "verdict" in printed and "SUCCESS" in printed
     trace = load_model(out, ExecutionTrace)
     assert trace.success and trace.ticks and trace.ft
+    assert trace.observation_backend == "oracle" and trace.repairs == 0
     assert all(s.status.value == "success" for s in trace.steps)
 
 

@@ -1,106 +1,140 @@
-"""Skills against the simulator's true state: localize, pick, insert (spiral search), release, align."""
+"""Skills through the sensing boundary: localize, pick, insert (spiral search), release, align, remove.
+
+Each test drives the registered skills through a :class:`RobotInterface` on the oracle observation and then
+checks the outcome against the simulator's truth with the :class:`SimOracle` (the skills never see it).
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
 
-from pegboard.execution.cell import build_cell
+from pegboard.execution.cell import Cell, build_cell
+from pegboard.execution.executor import believed_held
+from pegboard.execution.interface import RobotInterface
+from pegboard.execution.oracle import SEATED_FRACTION, SimOracle
 from pegboard.execution.runtime import CellRuntime, drive
-from pegboard.execution.skills import PREGRASP_MARGIN_M, SEATED_FRACTION, SERVO_TOLERANCE_M, Belief, Skills
+from pegboard.execution.skills import PREGRASP_MARGIN_M, REGISTRY, SERVO_TOLERANCE_M, Belief, Skills
 from pegboard.execution.vision import WristCamera
-from pegboard.model import RestRelation, Scene, Shape
+from pegboard.model import ActionName, RestRelation, Scene, Shape
+from pegboard.perception import oracle_observation
 from pegboard.scenes.catalogue import CATALOGUE
 
 if TYPE_CHECKING:
     from conftest import SceneFactory
 
 
-def _skills(scene: Scene) -> Skills:
+@dataclass
+class Rig:
+    """The skills and, beside them for the test's verdicts only, the runtime, cell and oracle."""
+
+    sk: Skills
+    rt: CellRuntime
+    cell: Cell
+    oracle: SimOracle
+
+    def run(self, gen, timeout_s: float = 60.0):  # type: ignore[no-untyped-def]
+        return drive(self.rt, gen, timeout_s=timeout_s)
+
+
+def _rig(scene: Scene) -> Rig:
     cell = build_cell(scene)
     rt = CellRuntime(cell)
     drive(rt, rt.wait(0.3))
-    return Skills(rt, WristCamera(cell), Belief(held=scene.held_part))
+    obs = oracle_observation(scene)
+    robot = RobotInterface.for_cell(rt, WristCamera(cell), obs)
+    return Rig(Skills(robot, Belief.from_observation(obs, believed_held(obs))), rt, cell, SimOracle(scene, cell))
+
+
+def test_every_action_has_a_registered_skill_with_a_timeout_and_cause_enum() -> None:
+    assert set(REGISTRY) == set(ActionName)
+    for action, spec in REGISTRY.items():
+        assert spec.action is action and spec.timeout_s > 0
+        assert issubclass(spec.causes, str) and len(list(spec.causes)) >= 2
 
 
 def test_localize_servos_onto_the_target(scenes: SceneFactory) -> None:
-    sk = _skills(scenes.peg())
-    result = drive(sk.runtime, sk.localize("hole_1"))
+    r = _rig(scenes.peg())
+    result = r.run(r.sk.localize("hole_1"))
     assert result.ok, result.cause
     assert result.detail["error_mm"] < SERVO_TOLERANCE_M * 1000
-    assert result.detail["true_error_mm"] < 0.5
-    loc = sk.belief.localized["hole_1"]
+    loc = r.sk.belief.localized["hole_1"]
+    assert r.oracle.localization_error_mm("hole_1", loc.x_m, loc.y_m) < 0.5
     assert loc.top_z_m == pytest.approx(0.030, abs=0.001)
 
 
 def test_pick_then_insert_seats_the_peg_in_the_true_state(scenes: SceneFactory) -> None:
-    sk = _skills(scenes.peg())
-    for gen in (sk.localize("hole_1"), sk.localize("peg_1"), sk.pick("peg_1")):
-        result = drive(sk.runtime, gen)
+    r = _rig(scenes.peg())
+    for gen in (r.sk.localize("hole_1"), r.sk.localize("peg_1"), r.sk.pick("peg_1")):
+        result = r.run(gen)
         assert result.ok, result.cause
-    assert sk.belief.held == "peg_1" and sk.runtime.object_detected()
-    result = drive(sk.runtime, sk.insert("peg_1", "hole_1"), timeout_s=80)
+    assert r.sk.belief.held == "peg_1" and r.rt.object_detected()
+    result = r.run(r.sk.insert("peg_1", "hole_1"), timeout_s=80)
     assert result.ok, result.cause
-    assert sk.true_insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
-    assert sk.belief.held is None and not sk.runtime.object_detected()
+    assert result.detail["sensed_fraction"] >= SEATED_FRACTION
+    assert r.oracle.insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
+    assert r.sk.belief.held is None and not r.rt.object_detected()
     # The fingers let go just clear of the peg, not at the full 85 mm stroke that would sweep the neighbours.
-    width = sk.cell.parts["peg_1"].geometry.grasp_width_m
-    assert sk.cell.finger_opening_m() < width + PREGRASP_MARGIN_M + 0.002
+    width = CATALOGUE["peg_circle_M"].nominal_mm / 1000
+    assert r.cell.finger_opening_m() < width + PREGRASP_MARGIN_M + 0.002
 
 
 def test_a_held_part_is_localized_from_the_grasp_not_the_camera(scenes: SceneFactory) -> None:
-    sk = _skills(scenes.peg())
-    for gen in (sk.localize("peg_1"), sk.pick("peg_1")):
-        assert drive(sk.runtime, gen).ok
-    result = drive(sk.runtime, sk.localize("peg_1"))
+    r = _rig(scenes.peg())
+    for gen in (r.sk.localize("peg_1"), r.sk.pick("peg_1")):
+        assert r.run(gen).ok
+    result = r.run(r.sk.localize("peg_1"))
     assert result.ok and result.detail == {"in_gripper": 1.0}
-    loc, true = sk.belief.localized["peg_1"], sk.cell.part_pos("peg_1")
-    assert np.hypot(loc.x_m - true[0], loc.y_m - true[1]) < 0.002
+    loc = r.sk.belief.localized["peg_1"]
+    assert r.oracle.localization_error_mm("peg_1", loc.x_m, loc.y_m) < 2.0
 
 
 def test_spiral_search_finds_the_hole_after_a_3mm_localization_error(scenes: SceneFactory) -> None:
-    sk = _skills(scenes.peg())
-    for gen in (sk.localize("hole_1"), sk.localize("peg_1"), sk.pick("peg_1")):
-        assert drive(sk.runtime, gen).ok
-    sk.belief.localized["hole_1"].x_m += 0.003  # the detector was off by 3 mm
-    result = drive(sk.runtime, sk.insert("peg_1", "hole_1"), timeout_s=80)
+    r = _rig(scenes.peg())
+    for gen in (r.sk.localize("hole_1"), r.sk.localize("peg_1"), r.sk.pick("peg_1")):
+        assert r.run(gen).ok
+    r.sk.belief.localized["hole_1"].x_m += 0.003  # the detector was off by 3 mm
+    result = r.run(r.sk.insert("peg_1", "hole_1"), timeout_s=80)
     assert result.ok, result.cause
     assert result.detail["spiral_radius_mm"] > 2.0
-    assert sk.true_insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
+    assert r.oracle.insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
 
 
 def test_gear_mounts_on_its_shaft(scenes: SceneFactory) -> None:
-    sk = _skills(scenes.gear())
-    for gen in (sk.localize("gear_1"), sk.pick("gear_1"), sk.localize("shaft_1")):
-        assert drive(sk.runtime, gen).ok
-    result = drive(sk.runtime, sk.insert("gear_1", "shaft_1"), timeout_s=80)
+    r = _rig(scenes.gear())
+    for gen in (r.sk.localize("gear_1"), r.sk.pick("gear_1"), r.sk.localize("shaft_1")):
+        assert r.run(gen).ok
+    result = r.run(r.sk.insert("gear_1", "shaft_1"), timeout_s=80)
     assert result.ok, result.cause
+    assert r.oracle.insert_fraction("gear_1", "shaft_1") >= SEATED_FRACTION
 
 
 def test_align_turns_by_the_minimal_symmetric_angle_then_inserts(scenes: SceneFactory) -> None:
-    sk = _skills(scenes.peg(Shape.HEXAGON, hole_yaw=40.0))
-    for gen in (sk.localize("peg_1"), sk.pick("peg_1"), sk.localize("hole_1")):
-        assert drive(sk.runtime, gen).ok
-    result = drive(sk.runtime, sk.align("hole_1"))
+    r = _rig(scenes.peg(Shape.HEXAGON, hole_yaw=40.0))
+    for gen in (r.sk.localize("peg_1"), r.sk.pick("peg_1"), r.sk.localize("hole_1")):
+        assert r.run(gen).ok
+    result = r.run(r.sk.align("hole_1"))
     assert result.ok, result.cause
     # 40 degrees on a hexagon is -20 degrees away from the nearest symmetric copy.
     assert result.detail["rotation_deg"] == pytest.approx(-20.0, abs=1.5)
-    result = drive(sk.runtime, sk.insert("peg_1", "hole_1"), timeout_s=80)
+    result = r.run(r.sk.insert("peg_1", "hole_1"), timeout_s=80)
     assert result.ok, result.cause
 
 
 def test_release_places_the_part_upright_in_a_free_zone(scenes: SceneFactory) -> None:
-    sk = _skills(scenes.peg())
-    for gen in (sk.localize("peg_1"), sk.pick("peg_1")):
-        assert drive(sk.runtime, gen).ok
-    result = drive(sk.runtime, sk.release("peg_1"))
+    r = _rig(scenes.peg())
+    for gen in (r.sk.localize("peg_1"), r.sk.pick("peg_1")):
+        assert r.run(gen).ok
+    result = r.run(r.sk.release("peg_1"))
     assert result.ok, result.cause
-    pos = sk.cell.part_pos("peg_1")
-    for other in ("hole_1",):
-        assert np.linalg.norm(pos[:2] - sk.cell.part_pos(other)[:2]) > 0.04
-    assert sk.cell.part_tilt_deg("peg_1") < 5.0
+    peg, hole = r.oracle.pose("peg_1"), r.oracle.pose("hole_1")
+    assert np.hypot(peg.x_m - hole.x_m, peg.y_m - hole.y_m) > 0.04
+    assert peg.tilt_deg < 5.0
+    believed = r.sk.belief.poses["peg_1"]
+    assert np.hypot(believed.x_m - peg.x_m, believed.y_m - peg.y_m) < 0.005
 
 
 def test_remove_relocalizes_the_target_it_uncovered(scenes: SceneFactory) -> None:
@@ -111,13 +145,13 @@ def test_remove_relocalizes_the_target_it_uncovered(scenes: SceneFactory) -> Non
     gear = scenes.part("gear_9", "gear_spur_S", hole_pose.x_m + hole.footprint_mm / 2000 * 0.6, hole_pose.y_m,
                        rests_on="hole_1", rest_relation=RestRelation.OCCLUDING)
     gear = gear.model_copy(update={"pose": gear.pose.model_copy(update={"z_m": hole.height_mm / 1000})})
-    sk = _skills(scenes.peg(extra=[gear]))
-    assert drive(sk.runtime, sk.localize("hole_1")).ok
-    sk.belief.localized["hole_1"].x_m -= 0.006  # make the occlusion bias explicit and large
-    result = drive(sk.runtime, sk.remove("hole_1", "gear_9"), timeout_s=90)
+    r = _rig(scenes.peg(extra=[gear]))
+    assert r.run(r.sk.localize("hole_1")).ok
+    r.sk.belief.localized["hole_1"].x_m -= 0.006  # make the occlusion bias explicit and large
+    result = r.run(r.sk.remove("hole_1", "gear_9"), timeout_s=90)
     assert result.ok, result.cause
     assert result.detail["relocalized_shift_mm"] > 5.0
-    loc, true = sk.belief.localized["hole_1"], sk.cell.part_pos("hole_1")
-    assert np.hypot(loc.x_m - true[0], loc.y_m - true[1]) < 0.0005
-    gear_pos = sk.cell.part_pos("gear_9")
-    assert np.hypot(gear_pos[0] - true[0], gear_pos[1] - true[1]) > 0.04
+    loc = r.sk.belief.localized["hole_1"]
+    assert r.oracle.localization_error_mm("hole_1", loc.x_m, loc.y_m) < 0.5
+    gear_now, hole_now = r.oracle.pose("gear_9"), r.oracle.pose("hole_1")
+    assert np.hypot(gear_now.x_m - hole_now.x_m, gear_now.y_m - hole_now.y_m) > 0.04

@@ -17,7 +17,7 @@ from pegboard.execution.trials import (
     summarize,
     trial_suite,
 )
-from pegboard.model import Dependency, GlobalPlan, Scene
+from pegboard.model import Dependency, GlobalPlan, Observation, Scene
 from pegboard.scenes import load_suite
 
 
@@ -41,7 +41,8 @@ class _ScriptedTrials:
     def __init__(self) -> None:
         self.ran: list[str] = []
 
-    def __call__(self, trial: Trial, planner: object, options: object) -> tuple[TrialRecord, None]:
+    def __call__(self, trial: Trial, planner: object, options: object,
+                 perceive: object = None) -> tuple[TrialRecord, None]:
         self.ran.append(trial.scene.id)
         ok = int(trial.scene.id[-2:]) % 2 == 0
         row = TrialResult(scene_id=trial.scene.id, group=trial.group.value, subgroup=trial.subgroup, success=ok,
@@ -50,7 +51,7 @@ class _ScriptedTrials:
                            real_time_factor=2.0), None
 
 
-def _no_plan(scene: Scene) -> GlobalPlan:
+def _no_plan(scene: Scene, observation: Observation) -> GlobalPlan:
     raise AssertionError("the scripted executor never plans")
 
 
@@ -92,6 +93,8 @@ def test_summary_rates_and_failure_attribution() -> None:
     assert report.failures_by_skill_and_cause == {"insert: spiral search": 1, "pick: no object detected": 1}
     assert report.skills["insert"].runs == 2 and report.skills["insert"].successes == 1
     assert report.skills["insert"].mean_duration_s == pytest.approx(34.0)
+    assert report.successes == 1 and report.trials == 3
+    assert report.label == "execution upper bound (oracle perception + oracle plans)"
 
 
 @pytest.mark.slow

@@ -182,7 +182,7 @@ class RobotInterface:
         """The Observation the plan was made from."""
         self.plan = plan
         """The plan being executed (its steps carry the bound parameters)."""
-        self.parts = perceived_parts(observation, plan)
+        self.perceived = perceived_parts(observation, plan)
         """Instance id -> perceived part geometry (from the Observation and the catalogue)."""
 
     @classmethod

@@ -51,8 +51,8 @@ def align(sk: Skills, female_id: str) -> SkillGen:
     cause = yield from sk.move((loc.x_m, loc.y_m, max(here[2], SAFE_Z_M)), yaw)
     if cause:
         return failure(motion_code(cause, AlignFailure.MOTION, AlignFailure.DROPPED), cause)
-    part_yaw = math.degrees(sk.current_yaw()) + sk.belief.held_offset_deg
-    residual = yaw_offset_deg(f.shape, part_yaw - loc.yaw_deg) if f.shape in SYMMETRY_DEG else 0.0
+    held_yaw_deg = math.degrees(sk.current_yaw()) + sk.belief.held_offset_deg
+    residual = yaw_offset_deg(f.shape, held_yaw_deg - loc.yaw_deg) if f.shape in SYMMETRY_DEG else 0.0
     if abs(residual) > ALIGN_TOLERANCE_DEG * 2:
         return failure(AlignFailure.RESIDUAL, f"align: part still {residual:.1f} deg off the hole",
                        rotation_deg=delta)

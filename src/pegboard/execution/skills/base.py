@@ -11,6 +11,7 @@ and insertions, never on the simulator's truth.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 from enum import Enum
@@ -131,14 +132,14 @@ class Skills:
     def part(self, part_id: str) -> PerceivedPart:
         """The perceived geometry of an Observation instance (``KeyError`` naming it otherwise)."""
         try:
-            return self.robot.parts[part_id]
+            return self.robot.perceived[part_id]
         except KeyError:
             raise KeyError(f"the observation has no part instance {part_id!r}") from None
 
     def others(self, exclude: str) -> list[tuple[float, float, PerceivedPart]]:
         """Believed (x, y, part) of every instance except ``exclude`` and the held part."""
-        return [(b.x_m, b.y_m, self.robot.parts[pid]) for pid, b in self.belief.poses.items()
-                if pid != exclude and pid != self.belief.held and pid in self.robot.parts]
+        return [(b.x_m, b.y_m, self.robot.perceived[pid]) for pid, b in self.belief.poses.items()
+                if pid != exclude and pid != self.belief.held and pid in self.robot.perceived]
 
     # ------------------------------------------------------------------ skills by name (tests, benchmarks)
     def localize(self, part_id: str) -> SkillGen:
@@ -193,6 +194,7 @@ class Skills:
                 next(gen)
                 if holding and not self.grasp_ok():
                     gen.close()
+                    self.lost_held_part()
                     return f"drop guard: lost {self.belief.held} (gOBJ cleared)"
                 yield
         except StopIteration as stop:
@@ -200,6 +202,17 @@ class Skills:
         if not ok:
             return self.robot.overload or "motion interrupted"
         return None
+
+    def lost_held_part(self) -> None:
+        """The held part left the fingers: believe it fell on the table below where the TCP is now (the
+        gripper state itself is reset by recovery, which reads gOBJ)."""
+        held = self.belief.held
+        if held is None:
+            return
+        tcp = self.robot.tcp_pos()
+        yaw = math.degrees(self.current_yaw()) + self.belief.held_offset_deg
+        self.belief.poses[held] = BelievedPose(float(tcp[0]), float(tcp[1]), 0.0, yaw)
+        self.belief.localized.pop(held, None)
 
     def transit(self, target: np.ndarray, yaw: float) -> Generator[None, None, str | None]:
         """Lift to the safe plane, travel, descend: the safe motion layer between two poses."""

@@ -166,6 +166,7 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
                 break
             if not sk.grasp_ok():
                 seg.close()
+                sk.lost_held_part()
                 return failure(InsertFailure.DROPPED, f"drop guard: lost {m.id} during approach")
             yield
     except StopIteration:

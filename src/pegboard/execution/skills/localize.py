@@ -41,8 +41,9 @@ SEARCH_VIEWS_M = ((0.28, 0.0), (0.25, -0.22), (0.25, 0.22), (0.4, -0.15), (0.4, 
 """TCP positions (at the observation height) from which a part that is not where it was believed is searched."""
 ASSOCIATION_GATE_M = 0.06
 """A mask farther than this (XY and top height) from the expected pose is not the target."""
-SEARCH_GATE_M = 0.15
-"""Gate while searching the workspace for a part that was not where it was believed."""
+SEARCH_GATE_M = 0.25
+"""Gate while searching the workspace for a part that was not where it was believed (mutual nearest
+neighbours keep it from taking a same-category neighbour)."""
 TRACKING_GATE_M = 0.02
 """Between two servo frames the target's mask moves by less than this."""
 LOCALIZE_TIMEOUT_S = 45.0
@@ -74,8 +75,8 @@ def associate(sk: Skills, part_id: str, detections: list[MaskDetection], expecte
     ``mutual``, only a mask whose nearest believed same-category instance is ``part_id`` itself."""
     me = sk.part(part_id)
     rivals = [(pid, _expected_top(sk, pid, b)) for pid, b in sk.belief.poses.items()
-              if pid not in (part_id, sk.belief.held) and pid in sk.robot.parts
-              and sk.robot.parts[pid].category is me.category]
+              if pid not in (part_id, sk.belief.held) and pid in sk.robot.perceived
+              and sk.robot.perceived[pid].category is me.category]
     best: MaskDetection | None = None
     best_d = gate_m
     for det in detections:
@@ -99,7 +100,7 @@ def localize_step(sk: Skills, step: PlanStep) -> SkillGen:
 
 def localize(sk: Skills, part_id: str) -> SkillGen:
     """Move above the believed pose, associate the part's mask, servo until it is centred (module docstring)."""
-    if part_id not in sk.robot.parts:
+    if part_id not in sk.robot.perceived:
         return failure(LocalizeFailure.UNKNOWN_PART, f"localize: the observation has no part {part_id!r}")
     me = sk.part(part_id)
     robot = sk.robot

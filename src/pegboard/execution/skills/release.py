@@ -97,10 +97,10 @@ def release(sk: Skills, part_id: str) -> SkillGen:
     opening = sk.let_go(me)
     yield from robot.wait(0.4)
     opened = sk.fingers_opened(opening)
-    part_yaw = math.degrees(sk.current_yaw()) + sk.belief.held_offset_deg
+    held_yaw_deg = math.degrees(sk.current_yaw()) + sk.belief.held_offset_deg
     sk.belief.held = None
     sk.belief.last_disturbance_s = robot.time
-    sk.belief.poses[part_id] = BelievedPose(x, y, 0.0, part_yaw)
+    sk.belief.poses[part_id] = BelievedPose(x, y, 0.0, held_yaw_deg)
     cause = yield from sk.move((x, y, SAFE_Z_M), yaw, guard=False)
     if cause:
         return failure(ReleaseFailure.MOTION, cause)
