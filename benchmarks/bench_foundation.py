@@ -1,5 +1,6 @@
 """Foundation figures quoted in the README: oracle plan lengths and time on a suite, and how often the
-perception stand-in's perceived initial state equals the truth.
+perception stand-in's perceived initial state equals the truth (after the evaluation's association of
+perception's instance ids to scene part ids).
 
     .venv/bin/python benchmarks/bench_foundation.py [--suite bench100] [--seed 0]
 """
@@ -10,9 +11,17 @@ import argparse
 import json
 import time
 
+from pegboard.evaluation.association import associate
 from pegboard.perception import NoisyTruthPerception
+from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
-from pegboard.world import check_global_plan, global_plan, initial_state, perceived_state
+from pegboard.world import State, check_global_plan, global_plan, initial_state, perceived_state
+from pegboard.world.tokens import Token
+
+
+def in_scene_ids(state: State, mapping: dict[str, str]) -> State:
+    """A perceived state with its instance ids renamed to the associated scene part ids."""
+    return frozenset(Token(t.key, tuple(mapping.get(a, a) for a in t.args)) for t in state)
 
 
 def main() -> None:
@@ -29,10 +38,14 @@ def main() -> None:
     agree = {}
     for profile in ("finetuned", "pretrained"):
         perception = NoisyTruthPerception(profile=profile, seed=args.seed)
-        agree[profile] = sum(perceived_state(perception.observe(s)) == initial_state(s) for s in scenes)
+        agree[profile] = 0
+        for s in scenes:
+            obs = perception.observe(s)
+            agree[profile] += in_scene_ids(perceived_state(obs), associate(obs, s)) == initial_state(s)
     print(
         json.dumps(
             {
+                "manifest": manifest({"suite": args.suite}, {"perception": args.seed}),
                 "suite": args.suite,
                 "scenes": len(scenes),
                 "oracle_plans_executable": executable,

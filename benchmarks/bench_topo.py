@@ -36,6 +36,7 @@ from typing import TypeVar
 
 from pegboard.model import LocalPlan, Pair, Part, PartKind, Pose, Scene, Task, TaskMode
 from pegboard.planning.topo import TopoConfig, merge
+from pegboard.provenance import manifest
 from pegboard.scenes.catalogue import CATALOGUE
 from pegboard.scenes.generator import SceneSpec, generate_scene
 from pegboard.world.checker import dry_run
@@ -175,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
             )
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(rows, fh, indent=1)
+            json.dump({"manifest": manifest({"sizes": args.sizes}, {}), "rows": rows}, fh, indent=1)
     return 0
 
 

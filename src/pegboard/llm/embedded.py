@@ -24,7 +24,9 @@ logger = logging.getLogger(__name__)
 BACKEND_NAME = "embedded"
 DEFAULT_MODEL_NAME = "gemma-3-270m-q4_k_m"
 DEFAULT_CONTEXT_TOKENS = 2048
-DEFAULT_THREADS = 2
+DEFAULT_THREADS = 1
+"""One thread: on these 2-core machines, shared with the simulator and tests, llama.cpp with 2 threads spins at
+its barriers (one call: 21 s with 2 threads against 4.5 s with 1, measured while two other processes ran)."""
 DEFAULT_SEED = 0
 """Sampling seed when a caller passes none, so temperature > 0 is still reproducible."""
 
