@@ -266,7 +266,10 @@ class NoisyTruthPerception:
     def observe(self, scene: Scene) -> Observation:
         """Produce the Observation of ``scene`` (perception's own ids, order and relations)."""
         rng = np.random.default_rng([self.seed, zlib.crc32(scene.id.encode())])
-        drafts = [self._draft(scene, part, rng) for part in scene.parts]
+        # Stub and depth noise come from their own stream, so the calibrated group, pose and size noise draws
+        # are exactly those of the stand-in before it owned identity (figures stay comparable).
+        depth_rng = np.random.default_rng([self.seed, zlib.crc32(scene.id.encode()), 2])
+        drafts = [self._draft(scene, part, rng, depth_rng) for part in scene.parts]
         order = sorted(range(len(drafts)), key=lambda k: _raster_key(drafts[k].instance.box_px))
         drafts = [drafts[k] for k in order]
         ids = [INSTANCE_ID_FORMAT.format(n) for n in range(len(drafts))]
@@ -298,7 +301,7 @@ class NoisyTruthPerception:
             instances=instances,
         )
 
-    def _draft(self, scene: Scene, part: Part, rng: np.random.Generator) -> _Draft:
+    def _draft(self, scene: Scene, part: Part, rng: np.random.Generator, depth_rng: np.random.Generator) -> _Draft:
         noise = PROFILES[self.profile]
         category = category_of(part)
         truth = true_labels(scene, part)
@@ -330,7 +333,7 @@ class NoisyTruthPerception:
         box = box_px(part, rng)
         stub = None
         if part.stub_mm is not None:
-            stub = round(max(0.1, part.stub_mm + float(rng.normal(0, SIZE_NOISE_MM))), 2)
+            stub = round(max(0.1, part.stub_mm + float(depth_rng.normal(0, SIZE_NOISE_MM))), 2)
         height_mm = CATALOGUE[part.catalogue_id].height_mm if part.catalogue_id in CATALOGUE else 0.0
         depth = max(0.05, _CAM_Z_M - part.pose.z_m)
         half_width_mm = 0.5 * (box[2] - box[0]) * depth / _FOCAL_PX * 1000.0
@@ -340,7 +343,7 @@ class NoisyTruthPerception:
             y_mm=pose.y_m * 1000.0,
             half_width_mm=half_width_mm,
             bottom_mm=pose.z_m * 1000.0,
-            top_mm=part.pose.z_m * 1000.0 + height_mm + float(rng.normal(0.0, DEPTH_NOISE_MM)),
+            top_mm=part.pose.z_m * 1000.0 + height_mm + float(depth_rng.normal(0.0, DEPTH_NOISE_MM)),
             held=part.in_gripper or part.kind is PartKind.GRIPPER,
         )
         instance = Instance(
