@@ -174,7 +174,10 @@ def relation_miss_rate(profile: str, relation: str) -> float:
 
 @dataclass(frozen=True)
 class SeenPart:
-    """What the stand-in's geometry layer sees of one part: category, noisy centre, footprint, bottom and top."""
+    """What the stand-in's geometry layer sees of one part: category, noisy centre, footprint, bottom and top.
+
+    Nothing here says whether a part is in the gripper: a held part hangs far above every other part's top,
+    so geometry alone gives it no support."""
 
     category: Category
     x_mm: float
@@ -182,7 +185,6 @@ class SeenPart:
     half_width_mm: float
     bottom_mm: float
     top_mm: float
-    held: bool
 
 
 def derive_relations(seen: Sequence[SeenPart]) -> tuple[list[int | None], list[int | None]]:
@@ -191,17 +193,17 @@ def derive_relations(seen: Sequence[SeenPart]) -> tuple[list[int | None], list[i
     A gear is *mounted* on a peg-like carrier (shaft) or another gear (hub stub) whose centre is within
     :data:`MOUNT_CONCENTRIC_MM` and whose top is above the gear's bottom by :data:`MOUNT_SEAT_MARGIN_MM`. A
     peg or gear that is not mounted *rests* on the part whose footprint its own overlaps and whose top is
-    nearest its bottom, within :data:`REST_Z_TOLERANCE_MM`. Parts in the gripper rest on nothing.
+    nearest its bottom, within :data:`REST_Z_TOLERANCE_MM`. The gripper supports nothing.
     """
     rests: list[int | None] = [None] * len(seen)
     mounts: list[int | None] = [None] * len(seen)
     for i, a in enumerate(seen):
-        if a.held or a.category not in (Category.PEG, Category.GEAR):
+        if a.category not in (Category.PEG, Category.GEAR):
             continue
         best_mount: tuple[float, int] | None = None
         best_rest: tuple[float, float, int] | None = None
         for j, b in enumerate(seen):
-            if j == i or b.held or b.category is Category.GRIPPER:
+            if j == i or b.category is Category.GRIPPER:
                 continue
             dxy = math.hypot(a.x_mm - b.x_mm, a.y_mm - b.y_mm)
             if (
@@ -344,7 +346,6 @@ class NoisyTruthPerception:
             half_width_mm=half_width_mm,
             bottom_mm=pose.z_m * 1000.0,
             top_mm=part.pose.z_m * 1000.0 + height_mm + float(depth_rng.normal(0.0, DEPTH_NOISE_MM)),
-            held=part.in_gripper or part.kind is PartKind.GRIPPER,
         )
         instance = Instance(
             id="unnamed",
