@@ -19,6 +19,13 @@ def perceive_noisy_truth(scene: Scene, *, profile: str = "finetuned", seed: int 
     return NoisyTruthPerception(profile=profile, seed=seed).observe(scene)
 
 
+def perceive_oracle(scene: Scene, **_: Any) -> Observation:
+    """P as an oracle (upper-bound rows only): the true scene as an Observation, with the scene's ids."""
+    from pegboard.perception import oracle_observation
+
+    return oracle_observation(scene)
+
+
 def decompose_llm(
     observation: Observation,
     instruction: str,
@@ -134,6 +141,7 @@ def default_registry() -> StageRegistry:
     """A fresh registry with every built-in stage backend."""
     registry = StageRegistry()
     registry.register("P", "noisy-truth", perceive_noisy_truth)
+    registry.register("P", "oracle", perceive_oracle, reads_truth=True)
     registry.register("D", "llm", decompose_llm)
     registry.register("D", "fallback-only", decompose_fallback_only)
     registry.register("D", "oracle", decompose_oracle, reads_truth=True)

@@ -34,30 +34,39 @@ def evaluate_on_scenes(
     """Merge each scene's local plans and dry-run the result on the true scene (Table A4 columns).
 
     ``perception_seed`` None uses the true initial state as S0_init; an int uses the noisy-truth stand-in's
-    perceived state (what the pipeline sees).
+    perceived state (what the pipeline sees). The stand-in names instances its own way, so the (scene-id)
+    plans are then translated to instance ids, and the merged plan back, through the evaluation's association.
     """
+    from pegboard.evaluation.association import associate, translate_local_plan, translate_step
+
     counts = {"independent": [0, 0], "dependent": [0, 0]}
     unmet = steps = inputs = 0
     failures: list[dict[str, object]] = []
     elapsed = 0.0
     for scene in scenes:
+        to_scene: dict[str, str] = {}
+        local = plans[scene.id]
         if perception_seed is None:
             s0, kinds = initial_state(scene), part_kinds(scene)
         else:
             obs = NoisyTruthPerception(seed=perception_seed).observe(scene)
             s0, kinds = perceived_state(obs), perceived_kinds(obs)
+            to_scene = associate(obs, scene)
+            to_instance = {part: inst for inst, part in to_scene.items()}
+            local = [translate_local_plan(p, to_instance) for p in local]
         group = counts[scene.dependency.value]
         group[1] += 1
         start = time.perf_counter()
         try:
-            result = merge(plans[scene.id], s0, kinds, scene.id, config)
+            result = merge(local, s0, kinds, scene.id, config)
         except TopoError as err:
             failures.append({"scene": scene.id, "error": str(err)})
             continue
         finally:
             elapsed += time.perf_counter() - start
         inputs += result.input_steps
-        report = dry_run(scene, [s.step for s in result.plan.steps], gids=[s.gid for s in result.plan.steps])
+        report = dry_run(scene, [translate_step(s.step, to_scene) for s in result.plan.steps],
+                         gids=[s.gid for s in result.plan.steps])
         unmet += report.unmet_count
         steps += len(result.plan.steps)
         if report.executable:
