@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 from pegboard.execution.cell import build_cell  # noqa: E402
 from pegboard.execution.executor import ExecuteOptions  # noqa: E402
 from pegboard.execution.interface import RobotInterface  # noqa: E402
-from pegboard.execution.oracle import SimOracle  # noqa: E402
+from pegboard.execution.oracle import SEATED_FRACTION, SimOracle  # noqa: E402
 from pegboard.execution.runtime import CellRuntime, drive  # noqa: E402
 from pegboard.execution.skills import Belief, Skills  # noqa: E402
 from pegboard.execution.trials import run_trials, trial_suite  # noqa: E402
@@ -105,7 +105,7 @@ def bench_spiral(clearances: list[float], errors: list[float], repeats: int, see
                 loc.y_m += err / 1000 * math.sin(a)
                 t0 = cell.time
                 result = drive(rt, sk.insert("peg_1", "hole_1"), timeout_s=120)
-                seated = oracle.verdict(scene.pairs[0]).assembled
+                seated = oracle.insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
                 rows.append({"clearance_mm": clearance, "xy_error_mm": err, "repeat": rep,
                              "success": float(result.ok and seated),  # type: ignore[union-attr]
                              "sensed_success": float(result.ok),  # type: ignore[union-attr]

@@ -126,7 +126,8 @@ def print_trace(result: ExecutionTrace, console: Console) -> None:
     console.print(table)
     for p in result.pairs:
         mark = "[green]assembled[/]" if p.assembled else "[red]not assembled[/]"
-        twin = f", in identical {p.seated_in}" if p.seated_in and p.seated_in != p.female else ""
+        twin = (f", met by {p.met_by_male} -> {p.seated_in}"
+                if p.assembled and (p.met_by_male, p.seated_in) != (p.male, p.female) else "")
         console.print(f"  {p.pair_id}: {p.male} -> {p.female}: {mark} ({p.seated_fraction:.0%} seated{twin})")
     verdict = "[bold green]SUCCESS[/]" if result.success else f"[bold red]FAILURE[/]: {result.cause}"
     console.print(f"verdict: {verdict}")

@@ -4,9 +4,10 @@ Only the executor's verdict code and the trial report use this module. Nothing u
 :mod:`pegboard.execution.skills` or :mod:`pegboard.execution.bt` may import it (a test checks): the robot side
 sees the cell through :class:`pegboard.execution.interface.RobotInterface`.
 
-Goal pairs name true scene ids. Identical parts are interchangeable, so a goal pair counts as assembled when
-its male is seated in *any* female with the goal female's catalogue id (the robot, planning on perception's
-ids, may well have chosen the twin).
+Goal pairs name true scene ids. Identical parts are interchangeable (:mod:`pegboard.world.goals`, the same
+equivalence classes the checker, the oracle planner and the metrics use): a goal pair counts as assembled
+when some male with the goal male's catalogue id is seated in some female with the goal female's catalogue
+id, the goal pairs being met one-to-one; an assembly present at scene start meets only the goal naming it.
 """
 
 from __future__ import annotations
@@ -17,8 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from pegboard.execution.cell import Cell
-from pegboard.model import Pair, Scene
+from pegboard.model import Scene
 from pegboard.model.trace import PairVerdict
+from pegboard.world.goals import assign_goals, goal_spec
 
 SEATED_FRACTION = 0.6
 """A male counts as inserted once this fraction of the way from the female's top to its seat (true state)."""
@@ -77,22 +79,36 @@ class SimOracle:
                  if pid != female_id and h.part.catalogue_id == goal.part.catalogue_id]
         return [female_id, *twins]
 
-    def verdict(self, pair: Pair) -> PairVerdict:
-        """Whether ``pair``'s male ended seated in the goal female or an identical one."""
-        best, where = 0.0, pair.female
-        for fid in self.interchangeable_females(pair.female):
-            frac = self.insert_fraction(pair.male, fid)
-            if frac > best:
-                best, where = frac, fid
-        return PairVerdict(pair_id=pair.id, male=pair.male, female=pair.female, assembled=best >= SEATED_FRACTION,
-                           seated_fraction=round(best, 4), seated_in=where if best > 0 else None)
-
     def pair_verdicts(self) -> list[PairVerdict]:
-        """The verdict of every goal pair of the scene; all unassembled once the simulation diverged."""
+        """The verdict of every goal pair of the scene (module docstring); all unassembled once the simulation
+        diverged."""
+        goals = self.scene.goal_pairs
         if not self.cell.finite():
             return [PairVerdict(pair_id=p.id, male=p.male, female=p.female, assembled=False, seated_fraction=0.0)
-                    for p in self.scene.goal_pairs]
-        return [self.verdict(p) for p in self.scene.goal_pairs]
+                    for p in goals]
+        spec = goal_spec(self.scene)
+        fractions: dict[tuple[str, str], float] = {}
+        for goal in goals:
+            males = [goal.male, *(pid for pid, h in self.cell.parts.items()
+                                  if pid != goal.male and h.part.catalogue_id == spec.catalogue.get(goal.male))]
+            for m in males:
+                for f in self.interchangeable_females(goal.female):
+                    if m != f and (m, f) not in fractions:
+                        fractions[(m, f)] = self.insert_fraction(m, f)
+        seated = [combo for combo, frac in fractions.items() if frac >= SEATED_FRACTION]
+        met = assign_goals(seated, goals, spec.catalogue, exact_only=spec.preassembled)
+        out = []
+        for goal in goals:
+            combo = met.get(goal.id)
+            if combo is None:
+                frac = fractions.get((goal.male, goal.female), 0.0)
+                out.append(PairVerdict(pair_id=goal.id, male=goal.male, female=goal.female, assembled=False,
+                                       seated_fraction=round(frac, 4)))
+            else:
+                out.append(PairVerdict(pair_id=goal.id, male=goal.male, female=goal.female, assembled=True,
+                                       seated_fraction=round(fractions[combo], 4), met_by_male=combo[0],
+                                       seated_in=combo[1]))
+        return out
 
     def localization_error_mm(self, part_id: str, x_m: float, y_m: float) -> float:
         """Distance (mm) between a believed footprint centre and the part's true one."""

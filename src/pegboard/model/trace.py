@@ -41,8 +41,10 @@ class PairVerdict(StrictModel):
     female: str
     assembled: bool
     seated_fraction: float = Field(ge=0.0, le=1.0)
-    seated_in: str | None = Field(default=None, description="The female the male sits in: the goal female or an "
-                                  "identical one (same catalogue id).")
+    seated_in: str | None = Field(default=None, description="The female that meets the goal: the goal female or "
+                                  "an identical one (same catalogue id).")
+    met_by_male: str | None = Field(default=None, description="The male that meets the goal: the goal male or an "
+                                    "identical one.")
 
 
 class TickRecord(StrictModel):
