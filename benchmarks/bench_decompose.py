@@ -5,6 +5,11 @@ rerunning after an interruption continues, and rerunning a finished run replays 
 
     .venv/bin/python benchmarks/bench_decompose.py --llm embedded --run-dir /tmp/pegboard-bench-d
     .venv/bin/python benchmarks/bench_decompose.py --replay   # no model needed once the cache is filled
+    .venv/bin/python benchmarks/bench_decompose.py --write-coverage [--prune]
+
+``--write-coverage`` replays every scene of the suite from the committed cache (perception seed 0) and writes
+the ids of the scenes it covers completely to ``COVERAGE.json`` beside the entries (the committed-cache test
+replays exactly those); ``--prune`` also deletes entries no covered scene uses (stale prompts).
 """
 
 from __future__ import annotations
@@ -14,10 +19,15 @@ import json
 import logging
 from pathlib import Path
 
-from pegboard.llm import CacheMode, make_llm, packaged_cache_dir
+from pegboard.io import atomic_write_text
+from pegboard.llm import CacheMissError, CacheMode, ResponseCache, make_llm, packaged_cache_dir
+from pegboard.llm.cache import CachedBackend
+from pegboard.llm.embedded import EmbeddedLlama
 from pegboard.model.decompose import DecomposeResult
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.decompose.commands import run_suite
+from pegboard.planning.decompose.stage import decompose_detailed
+from pegboard.scenes import load_suite
 
 logger = logging.getLogger("bench_decompose")
 
@@ -39,7 +49,12 @@ def main() -> None:
     parser.add_argument("--replay", action="store_true", help="serve only from the cache; a miss is an error")
     parser.add_argument("--perception-profile", default="finetuned", help="noisy-truth stand-in profile")
     parser.add_argument("--perception-seed", type=int, default=0)
+    parser.add_argument("--write-coverage", action="store_true", help="write COVERAGE.json of the cache (see above)")
+    parser.add_argument("--prune", action="store_true", help="with --write-coverage: delete unused entries")
     args = parser.parse_args()
+    if args.write_coverage:
+        write_coverage(args.suite, args.cache_dir, args.perception_profile, args.perception_seed, prune=args.prune)
+        return
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     llm = make_llm(args.llm, cache_dir=args.cache_dir, cache_mode=CacheMode.REPLAY if args.replay else None,
                    use_packaged_cache=False)
@@ -55,6 +70,44 @@ def main() -> None:
     report = {"measured": metrics.as_dict(), "paper_c0_table_iii": PAPER_C0, "llm": f"{llm.name}/{llm.model}",
               "cache": {"hits": llm.hits, "misses": llm.misses}}
     print(json.dumps(report, indent=1))  # noqa: T201 - a benchmark script reports on stdout
+
+
+class _RecordingCache(ResponseCache):
+    """A read-only response cache that remembers which keys were read."""
+
+    def __init__(self, directory: Path) -> None:
+        super().__init__(None, [directory])
+        self.used: set[str] = set()
+
+    def get(self, key: str):  # type: ignore[no-untyped-def]
+        hit = super().get(key)
+        if hit is not None:
+            self.used.add(key)
+        return hit
+
+
+def write_coverage(suite: str, cache_dir: Path, profile: str, seed: int, *, prune: bool) -> None:
+    """Replay the suite from ``cache_dir``; write the fully covered scene ids; optionally prune unused entries."""
+    cache = _RecordingCache(cache_dir)
+    llm = CachedBackend(EmbeddedLlama(), cache, mode=CacheMode.REPLAY)
+    perception = NoisyTruthPerception(profile=profile, seed=seed)
+    covered = []
+    for scene in load_suite(suite).scenes:
+        try:
+            decompose_detailed(perception.observe(scene), scene.task.instruction, llm)
+        except CacheMissError:
+            continue
+        covered.append(scene.id)
+    removed = 0
+    if prune:
+        for entry in cache_dir.glob("*/*.json"):
+            if entry.stem not in cache.used:
+                entry.unlink()
+                removed += 1
+    doc = {"suite": suite, "perception_profile": profile, "perception_seed": seed, "scenes": covered,
+           "entries_used": len(cache.used)}
+    atomic_write_text(cache_dir / "COVERAGE.json", json.dumps(doc, indent=1) + "\n")
+    print(json.dumps({"covered": len(covered), "entries_used": len(cache.used), "pruned": removed}))  # noqa: T201
 
 
 if __name__ == "__main__":
