@@ -18,8 +18,10 @@ import pytest
 
 import pegboard.execution.executor as executor_mod
 from pegboard.execution.cell import Cell
-from pegboard.execution.executor import ExecuteOptions, execute_plan
+from pegboard.execution.executor import ExecuteOptions, execute_plan, validate_plan
+from pegboard.execution.interface import perceived_parts
 from pegboard.execution.oracle import SimOracle
+from pegboard.io import InputError
 from pegboard.model import ActionName, GlobalPlan, Observation, Scene, Shape
 from pegboard.perception import oracle_observation
 from pegboard.world.oracle import global_plan
@@ -236,3 +238,23 @@ def test_a_plan_without_its_first_localize_fails_unless_the_repair_node_is_asked
     repaired = execute_plan(scene, oracle_observation(scene), plan, ExecuteOptions(repair=True))
     assert repaired.success, repaired.cause
     assert repaired.repairs == 1
+
+
+# ------------------------------------------------------------------------------------------ light checks
+def test_a_plan_in_scene_ids_is_rejected_against_an_observation_with_its_own_ids(scenes: SceneFactory) -> None:
+    scene = scenes.peg()
+    observation, plan = renamed_shuffled(oracle_observation(scene), global_plan(scene))
+    validate_plan(observation, plan)
+    with pytest.raises(InputError, match="no instance 'hole_1'"):
+        validate_plan(observation, global_plan(scene))
+
+
+def test_perceived_geometry_is_the_nearest_catalogue_entry(scenes: SceneFactory) -> None:
+    for scene in (scenes.peg(Shape.SQUARE), scenes.gear(), scenes.gear_on_gear()):
+        observation, _ = renamed_shuffled(oracle_observation(scene), global_plan(scene))
+        perceived = perceived_parts(observation, None)
+        by_pose = {(p.pose.x_m, p.pose.y_m, p.pose.z_m): p for p in scene.parts}
+        for inst in observation.instances:
+            if inst.id in perceived:
+                true = by_pose[(inst.pose.x_m, inst.pose.y_m, inst.pose.z_m)]
+                assert perceived[inst.id].entry.id == true.catalogue_id

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import py_trees
 from py_trees.common import Status
 
-from pegboard.execution.bt import ExecutionContext, compile_tree, render_text, running_leaves
+from pegboard.execution.bt import MAX_REENTRIES, ExecutionContext, compile_tree, render_text, running_leaves
 from pegboard.execution.cell import Cell, CellBuildError, build_cell
 from pegboard.execution.interface import RobotInterface
 from pegboard.execution.oracle import SimOracle
@@ -124,8 +124,8 @@ def execute_plan(scene: Scene, observation: Observation, plan: GlobalPlan,
     robot = RobotInterface.for_cell(runtime, camera, observation, plan)
     skills = Skills(robot, Belief.from_observation(observation, believed_held(observation)))
     ctx = ExecutionContext.from_observation(observation, skills, repair=options.repair)
-    kw = {} if options.max_reentries is None else {"max_reentries": options.max_reentries}
-    root = compile_tree(plan, ctx, **kw)
+    reentries = MAX_REENTRIES if options.max_reentries is None else options.max_reentries
+    root = compile_tree(plan, ctx, reentries)
     tree_text = render_text(root)
     ticks: list[TickRecord] = []
     cause: str | None = None
