@@ -53,7 +53,7 @@ from pegboard.evaluation.metrics import (
 from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, StageChoice
 from pegboard.evaluation.stages import c0_config, default_registry
 from pegboard.io import atomic_write_text
-from pegboard.llm import CacheMissError
+from pegboard.llm import CacheMissError, packaged_cache_dir
 from pegboard.model import CheckReport, GlobalPlan
 from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
@@ -201,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--c0-seeds", default=None, help="perception seeds for C0 (default: --seeds)")
     parser.add_argument("--llm", default=None, help="LLM backend/profile name (default: configured)")
     parser.add_argument("--limit", type=int, default=None, help="only the first N scenes")
+    parser.add_argument("--covered", action="store_true",
+                        help="only the scenes the committed LLM cache covers (its COVERAGE.json), for every row")
     parser.add_argument("--cache-dir", type=Path, default=None, help="stage cache (default: a fresh temp dir)")
     parser.add_argument("--replay", action="store_true",
                         help="LLM responses only from the response cache; scenes with a miss are skipped and counted")
@@ -217,6 +219,12 @@ def main(argv: list[str] | None = None) -> int:
 
     console = Console()
     scenes = list(load_suite(args.suite).scenes[: args.limit])
+    if args.covered:
+        coverage = json.loads((packaged_cache_dir() / "COVERAGE.json").read_text(encoding="utf-8"))
+        if coverage["suite"] != args.suite:
+            parser.error(f"the committed LLM cache covers suite {coverage['suite']}, not {args.suite}")
+        keep = set(coverage["scenes"])
+        scenes = [s for s in scenes if s.id in keep]
     cache = StageCache(args.cache_dir or Path(tempfile.mkdtemp(prefix="pegboard-bench-planner-")))
     runs: dict[str, list[dict[str, object]]] = {}
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -226,8 +234,8 @@ def main(argv: list[str] | None = None) -> int:
             for seed in (c0_seeds if row == "C0" else seeds):
                 runs.setdefault(row, []).append(run_row(row, seed, scenes, cache, args.llm, progress))
     report = {
-        "manifest": manifest({"suite": args.suite, "rows": rows, "scenes": len(scenes), "llm": args.llm,
-                              "replay": args.replay},
+        "manifest": manifest({"suite": args.suite, "rows": rows, "scenes": [s.id for s in scenes], "llm": args.llm,
+                              "replay": args.replay, "covered_only": args.covered},
                              {"perception": seeds, "perception_c0": c0_seeds, "bootstrap": BOOTSTRAP_SEED}),
         "suite": args.suite,
         "summary": {row: summarise(r) for row, r in runs.items()},
