@@ -68,7 +68,8 @@ def test_second_run_replays_every_stage(tmp_path: Path, s0_ref_scene: Scene) -> 
     fakes = FakeStages(s0_ref_scene)
     first = _pipeline(fakes, tmp_path).run(s0_ref_scene, run_dir=tmp_path / "run")
     # The plan names instance ids; the dry run on the truth goes through the association.
-    assert first.global_plan is not None and all(s.step.target.startswith("obj_") for s in first.global_plan.steps)
+    assert first.global_plan is not None and all(
+        s.step.target not in {p.id for p in s0_ref_scene.parts} for s in first.global_plan.steps)
     assert first.report is not None and first.report.executable
     assert not any(first.replayed.values())
     second = _pipeline(fakes, tmp_path).run(s0_ref_scene)

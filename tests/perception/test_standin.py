@@ -11,6 +11,7 @@ from pegboard.evaluation.association import associate
 from pegboard.model import Observation, Scene, Suite
 from pegboard.perception import NoisyTruthPerception, oracle_observation
 from pegboard.perception.standin import INSTANCE_ID_FORMAT, PROFILES, SIZE_NOISE_MM, relation_miss_rate
+from pegboard.world.perceived import perceived_part
 
 
 def _relations(obs: Observation, scene: Scene) -> tuple[set[tuple[str, str]], set[tuple[str, str]]]:
@@ -32,7 +33,8 @@ def test_ids_are_perceptions_own_and_order_is_not_the_scenes(bench100: Suite) ->
     for scene in bench100.scenes:
         obs = perception.observe(scene)
         ids = [i.id for i in obs.instances]
-        assert ids == [INSTANCE_ID_FORMAT.format(n) for n in range(len(ids))]
+        assert ids == [INSTANCE_ID_FORMAT.format(category=perceived_part(i).kind.value, index=n)
+                       for n, i in enumerate(obs.instances)]
         assert not set(ids) & {p.id for p in scene.parts}
         mapping = associate(obs, scene)
         assert len(mapping) == len(scene.parts), scene.id

@@ -1,6 +1,6 @@
 """Data association for evaluation: which scene part each perceived instance is (reads the truth).
 
-Perception owns identity: instances carry perception's own ids (``obj_00`` ...), never the scene's part ids.
+Perception owns identity: instances carry perception's own ids (``hole00``, ``peg01`` ...), never the scene's part ids.
 Everything that scores a plan against the true scene (the dry run in the pipeline, the metrics, oracle-side
 comparisons) first maps instance ids to scene part ids with :func:`associate`, then translates the plan with
 :func:`translate_global_plan` / :func:`translate_local_plan` / :func:`translate_local_plan_set`.

@@ -5,8 +5,8 @@ They used to be written by hand while looking at bench100; now they are derived,
 train split, so no reporting suite can have shaped them:
 
 1. each train scene (suite order) is observed with the oracle perception backend (the truth as an
-   Observation; the examples show correct states) and its part ids are renamed ``obj_00``, ``obj_01``, ... in
-   part order, the id style perception uses, so the model never sees scene ids;
+   Observation; the examples show correct states) and its part ids are renamed in perception's id style
+   (perceived kind and an index: ``peg00``, ``hole01``, ... in part order), so the model never sees scene ids;
 2. for every wanted case in :data:`WANTED_CASES`, the first scene whose goal pair matches the case and has not
    been used gives one example: its world state as the prompt renders it, and the oracle's minimal local
    plan restricted to the basic actions (supportive actions are stage S's job, so the prompt never shows one).
@@ -27,6 +27,7 @@ from pathlib import Path
 
 from pegboard.model import BASIC_ACTIONS, Observation, Pair, PairType, Scene
 from pegboard.perception import oracle_observation
+from pegboard.perception.standin import INSTANCE_ID_FORMAT
 from pegboard.planning.decompose.prompt import PLAN_CUE, plan_json, render_world_state
 from pegboard.planning.decompose.world_state import build_world_state
 from pegboard.scenes import load_suite
@@ -72,7 +73,7 @@ WANTED_CASES: tuple[Case, ...] = (
 
 def _renamed(scene: Scene) -> tuple[Observation, dict[str, str]]:
     """The oracle observation of ``scene`` with perception-style ids, and the scene id -> new id map."""
-    mapping = {p.id: f"obj_{k:02d}" for k, p in enumerate(scene.parts)}
+    mapping = {p.id: INSTANCE_ID_FORMAT.format(category=p.kind.value, index=k) for k, p in enumerate(scene.parts)}
 
     def rename(value: str | None) -> str | None:
         return mapping.get(value, value) if value is not None else None

@@ -13,7 +13,8 @@ a fraction of a millimetre.
 
 Identity and relations belong to perception. The stand-in never copies the scene's part ids, order or
 relations: instances are listed in raster order of their noisy box centre in the overview image (row band,
-then column) and named ``obj_00``, ``obj_01``, ... in that order. ``rests_on`` and ``mounted_on`` are derived
+then column) and named by their perceived kind and their index in that order (``hole00``, ``peg01``,
+``shaft02``, ``gear03``, ...). ``rests_on`` and ``mounted_on`` are derived
 from the noisy geometry it "sees" (footprints from the boxes, bottoms from the poses, tops from depth) by
 :func:`derive_relations`, and each derived relation is then missed at a documented rate
 (:func:`relation_miss_rate`: one minus the profile's visibility accuracy for resting relations, one minus
@@ -43,6 +44,7 @@ from pegboard.model import (
     groups_for,
 )
 from pegboard.scenes.catalogue import CATALOGUE
+from pegboard.world.perceived import perceived_part
 from pegboard.world.state import is_misaligned
 
 BACKEND_NAME = "noisy-truth"
@@ -56,8 +58,11 @@ DEPTH_NOISE_MM = 1.0
 """Standard deviation of a part's top height measured from the overview depth image."""
 ROW_BAND_PX = 24.0
 """Height of one raster row band (pixels) when instances are ordered by box centre: row band, then column."""
-INSTANCE_ID_FORMAT = "obj_{:02d}"
-"""Instance ids, numbered in perception's own (raster) order."""
+INSTANCE_ID_FORMAT = "{category}{index:02d}"
+"""Instance ids: the perceived part kind (the detector category, with a peg seen to carry a gear shaft called a
+shaft) and the index in perception's own (raster) order. The kind word
+keeps ids apart for a small language model (with ``obj_NN`` ids gemma-3-270m confused the pair's two parts,
+localizing one twice in most first answers on the dev split)."""
 REST_Z_TOLERANCE_MM = 5.0
 """A part rests on another when its bottom is within this of the other's top (noise is ~1.4 mm per side)."""
 MOUNT_CONCENTRIC_MM = 5.0
@@ -274,7 +279,8 @@ class NoisyTruthPerception:
         drafts = [self._draft(scene, part, rng, depth_rng) for part in scene.parts]
         order = sorted(range(len(drafts)), key=lambda k: _raster_key(drafts[k].instance.box_px))
         drafts = [drafts[k] for k in order]
-        ids = [INSTANCE_ID_FORMAT.format(n) for n in range(len(drafts))]
+        ids = [INSTANCE_ID_FORMAT.format(category=perceived_part(d.instance).kind.value, index=n)
+               for n, d in enumerate(drafts)]
         rests, mounts = derive_relations([d.seen for d in drafts])
         # Separate stream for relation misses, so that the group noise above stays exactly as calibrated.
         miss_rng = np.random.default_rng([self.seed, zlib.crc32(scene.id.encode()), 1])
