@@ -168,3 +168,13 @@ def test_summary_counts_recovery_and_fallback(
     assert metrics.recovery_rate == round(recovered / len(result.pairs), 4)
     assert metrics.fallback_rate == round(1 - recovered / len(result.pairs), 4)
     assert metrics.llm_calls_per_pair > 1
+
+
+def test_stage_d_never_reads_the_scenes_true_task_mode(bench_scenes: list[Scene], oracle_llm: FakeLLM) -> None:
+    # The mode comes from the instruction text alone: relabelling the scene's true mode changes nothing.
+    scene = next(s for s in bench_scenes if s.task.mode is TaskMode.ATTRIBUTE)
+    relabelled = scene.model_copy(update={"task": scene.task.model_copy(update={"mode": TaskMode.MACRO})})
+    perceive = NoisyTruthPerception().observe
+    a = plan_scene(scene, oracle_llm, perceive)
+    b = plan_scene(relabelled, oracle_llm, perceive)
+    assert a.mode is b.mode is TaskMode.ATTRIBUTE and [p.pair for p in a.pairs] == [p.pair for p in b.pairs]
