@@ -19,6 +19,7 @@ from pegboard.model import LocalPlan, Observation, Scene
 from pegboard.perception import NoisyTruthPerception
 from pegboard.perception.standin import relation_miss_rate
 from pegboard.planning.decompose.pairs import PairSelectionError, select_pairs
+from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
 from pegboard.world import State, Token, initial_state, perceived_state
 
@@ -95,6 +96,8 @@ def main() -> None:
             shuffle_checked += 1
             shuffle_changed += again != [(rename[p.male], rename[p.female]) for p in pairs]
     print(json.dumps({
+        "manifest": manifest({"suite": args.suite, "profile": args.profile, "shuffles": SHUFFLES_PER_SCENE},
+                             {"perception": args.seed}),
         "suite": args.suite,
         "profile": args.profile,
         "seed": args.seed,
