@@ -264,6 +264,7 @@ class Preconditions(py_trees.behaviour.Behaviour):
         out.status = StepStatus.FAILURE
         out.cause = cause
         out.cause_code = code.value
+        out.attempt_causes.append(f"{code.value}: {cause}")
         return Status.FAILURE
 
 
@@ -293,6 +294,7 @@ class RepairNode(_GeneratorBehaviour):
         if not result.ok:
             out = _outcome(self.ctx, self.step)
             out.status, out.cause, out.cause_code = StepStatus.FAILURE, result.cause, result.code
+            out.attempt_causes.append(f"{result.code or 'repair'}: {result.cause}")
             self.ctx.last_failure = (self.step.gid, result.cause or "repair failed", result.code)
 
 
@@ -322,6 +324,7 @@ class SkillNode(_GeneratorBehaviour):
         out.sim_duration_s = self.ctx.clock() - (out.sim_start_s or 0.0)
         if status is StepStatus.FAILURE:
             self.ctx.last_failure = (self.step.gid, cause or "failed", code)
+            out.attempt_causes.append(f"{code or 'failed'}: {cause or 'failed'}")
 
     def on_result(self, result: SkillResult) -> None:
         """Record success or failure."""

@@ -99,6 +99,8 @@ class TrialResult(StrictModel):
     repairs: int = 0
     cause_code: str | None = None
     """The failing skill's failure-cause enum value (or the tree's, e.g. precondition_unmet)."""
+    first_cause: str | None = None
+    """The failing step's first failed attempt ("code: message"): what went wrong before re-entries."""
 
 
 class SkillStats(StrictModel):
@@ -119,6 +121,8 @@ class TrialReport(StrictModel):
     successes: int = 0
     trials: int = 0
     failures_by_cause_code: dict[str, int] = Field(default_factory=dict)
+    failures_by_first_cause: dict[str, int] = Field(default_factory=dict)
+    """Failing skill and the cause code of its first failed attempt (before re-entries)."""
     repairs: int = 0
     results: list[TrialResult]
     success_by_group: dict[str, float]
@@ -172,6 +176,7 @@ def run_trial(trial: Trial, planner: Planner = oracle_planner, options: ExecuteO
         cause=trace.cause, sim_time_s=trace.sim_time_s, wall_time_s=trace.wall_time_s,
         peak_force_n=trace.peak_force_n, recoveries=trace.recoveries, repairs=trace.repairs,
         cause_code=failed.cause_code if failed else None,
+        first_cause=failed.attempt_causes[0] if failed and failed.attempt_causes else None,
     )
     runs = [SkillRun(action=s.action, success=s.status.value == "success", duration_s=s.sim_duration_s)
             for s in trace.steps if s.status.value != "not_run"]
@@ -249,6 +254,8 @@ def summarize(rows: list[TrialResult], skill_runs: dict[str, list[tuple[bool, fl
     subgroups = sorted({f"{r.group}/{r.subgroup}" for r in rows})
     causes = Counter(f"{r.failed_skill}: {_cause_class(r.cause)}" for r in rows if not r.success)
     codes = Counter(f"{r.failed_skill}: {r.cause_code or _cause_class(r.cause)}" for r in rows if not r.success)
+    first = Counter(f"{r.failed_skill}: {(r.first_cause or r.cause_code or _cause_class(r.cause)).split(':')[0]}"
+                    for r in rows if not r.success)
     skills = {
         name: SkillStats(runs=len(v), successes=sum(ok for ok, _ in v),
                          mean_duration_s=round(sum(d for _, d in v) / len(v), 2))
@@ -259,6 +266,7 @@ def summarize(rows: list[TrialResult], skill_runs: dict[str, list[tuple[bool, fl
         successes=sum(r.success for r in rows),
         trials=len(rows),
         failures_by_cause_code=dict(codes.most_common()),
+        failures_by_first_cause=dict(first.most_common()),
         repairs=sum(r.repairs for r in rows),
         results=rows,
         success_by_group={g: rate([r for r in rows if r.group == g]) for g in groups},

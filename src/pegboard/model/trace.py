@@ -27,6 +27,8 @@ class StepOutcome(StrictModel):
     status: StepStatus
     cause: str | None = Field(default=None, description="Why the step's last attempt failed.")
     cause_code: str | None = Field(default=None, description="The failing skill's failure-cause enum value.")
+    attempt_causes: list[str] = Field(default_factory=list, description="Cause of every failed attempt, in order "
+                                      "(the first is what went wrong; later ones are what re-entry met).")
     attempts: int = Field(default=0, ge=0, description="Attempts including re-entries after recovery.")
     sim_start_s: float | None = None
     sim_duration_s: float = 0.0
