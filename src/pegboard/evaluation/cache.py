@@ -19,7 +19,7 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from pegboard.io import atomic_write_text
+from pegboard.io import InputError, atomic_write_text, describe_validation_error, read_json
 from pegboard.model import SCHEMA_VERSION
 
 log = logging.getLogger(__name__)
@@ -62,18 +62,32 @@ class StageCache:
         return self.root / stage / f"{key}.json"
 
     def get(self, stage: str, key: str, model: type[M]) -> M | None:
-        """The cached artifact, or None on a miss (absent, unreadable or schema-incompatible entry)."""
+        """The cached artifact, or None on a miss (absent, unreadable or schema-incompatible entry).
+
+        An entry that exists but is corrupt (unreadable, not UTF-8, not JSON, over the input limits of
+        :func:`pegboard.io.read_json`, not an object, or not a valid artifact) is logged as a warning and is a miss.
+        """
         path = self.path(stage, key)
         if not path.exists():
             return None
         try:
-            entry = json.loads(path.read_text(encoding="utf-8"))
-            if entry.get("schema_version") != SCHEMA_VERSION or entry.get("stage") != stage:
-                log.warning("cache entry %s is for another schema/stage; recomputing", path)
-                return None
+            entry = read_json(path)
+        except InputError as err:
+            log.warning("cache entry is unreadable (%s); recomputing", err)
+            return None
+        if not isinstance(entry, dict):
+            log.warning("cache entry %s is not a JSON object; recomputing", path)
+            return None
+        if entry.get("schema_version") != SCHEMA_VERSION or entry.get("stage") != stage:
+            log.warning("cache entry %s is for another schema/stage; recomputing", path)
+            return None
+        if "artifact" not in entry:
+            log.warning("cache entry %s has no artifact; recomputing", path)
+            return None
+        try:
             return model.model_validate(entry["artifact"])
-        except (OSError, json.JSONDecodeError, KeyError, ValidationError) as err:
-            log.warning("cache entry %s is unreadable (%s); recomputing", path, err)
+        except ValidationError as err:
+            log.warning("cache entry %s is invalid (%s); recomputing", path, describe_validation_error(err))
             return None
 
     def put(self, stage: str, key: str, artifact: BaseModel) -> Path:

@@ -19,7 +19,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from pegboard.io import atomic_write_text
+from pydantic import ValidationError
+
+from pegboard.io import InputError, atomic_write_text, describe_validation_error, read_json
 from pegboard.llm.base import (
     DEFAULT_MAX_TOKENS,
     DEFAULT_TEMPERATURE,
@@ -62,19 +64,33 @@ class ResponseCache:
         return Path(key[:2]) / f"{key}{ENTRY_SUFFIX}"
 
     def get(self, key: str) -> Completion | None:
-        """The cached completion for ``key``, marked ``cached=True``, or None. Corrupt entries count as misses."""
+        """The cached completion for ``key``, marked ``cached=True``, or None.
+
+        A corrupt entry (unreadable, not UTF-8, not JSON, over the input limits of :func:`pegboard.io.read_json`,
+        not an object, another format version, or not a valid completion) is logged as a warning and counts as a
+        miss; the next read directory is then tried.
+        """
         for directory in self.read_dirs:
             path = directory / self._relpath(key)
             if not path.exists():
                 continue
             try:
-                raw: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
-                if raw.pop("v", None) != CACHE_FORMAT_VERSION:
-                    logger.warning("ignoring cache entry %s: unknown format version", path)
-                    continue
+                raw = read_json(path)
+            except InputError as err:
+                logger.warning("ignoring unreadable cache entry (%s); treating it as a miss", err)
+                continue
+            if not isinstance(raw, dict):
+                logger.warning("ignoring cache entry %s: not a JSON object; treating it as a miss", path)
+                continue
+            if raw.pop("v", None) != CACHE_FORMAT_VERSION:
+                logger.warning("ignoring cache entry %s: unknown format version", path)
+                continue
+            try:
                 return Completion.model_validate({**raw, "cached": True})
-            except (OSError, ValueError) as err:
-                logger.warning("ignoring unreadable cache entry %s: %s", path, err)
+            except ValidationError as err:
+                logger.warning(
+                    "ignoring invalid cache entry %s (%s); treating it as a miss", path, describe_validation_error(err)
+                )
         return None
 
     def put(self, key: str, completion: Completion) -> None:
