@@ -125,6 +125,7 @@ def main() -> None:
     r.add_argument("--seconds", type=float, default=6.0)
     t = sub.add_parser("trials")
     t.add_argument("--per-subgroup", type=int, default=10)
+    t.add_argument("--suite", default="trials60", help="execution suite: trials60, or the held-out holdout30")
     t.add_argument("--run-dir", type=Path, default=None,
                    help="keep one record per finished trial here; a rerun resumes (and reports) from it")
     t.add_argument("--shard", default="0/1", help="I/N: run every N-th trial starting at I (parallel workers)")
@@ -142,7 +143,7 @@ def main() -> None:
     elif args.cmd == "trials":
         index, count = (int(v) for v in args.shard.split("/"))
         options = ExecuteOptions(repair=args.repair)
-        report, _ = run_trials(trial_suite(args.per_subgroup), options=options, run_dir=args.run_dir,
+        report, _ = run_trials(trial_suite(args.per_subgroup, suite=args.suite), options=options, run_dir=args.run_dir,
                                shard=(index, count))
         report = report.model_copy(update={"repair": args.repair})
         out = report.model_dump(mode="json")

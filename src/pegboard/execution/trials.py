@@ -54,8 +54,8 @@ def oracle_planner(scene: Scene, observation: Observation) -> GlobalPlan:
         raise InputError(f"the oracle planner plans on scene ids; the observation of {scene.id} "
                          f"({observation.backend}) uses other instance ids")
     return global_plan(scene)
-TRIAL_ID = re.compile(r"^trial_[id]_(?P<subgroup>[a-z]+)\d+$")
-"""Scene ids of the trial suite: ``trial_<i|d>_<subgroup><nn>``."""
+TRIAL_ID = re.compile(r"^(trial|hold)_[id]_(?P<subgroup>[a-z]+)\d+$")
+"""Scene ids of the execution suites: ``trial_<i|d>_<subgroup><nn>`` (trials60) and ``hold_...`` (holdout30)."""
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,7 @@ def trial_suite(per_subgroup: int | None = None, suite: str = TRIAL_SUITE) -> li
     for scene in load_suite(suite).scenes:
         match = TRIAL_ID.match(scene.id)
         if match is None:
-            raise ValueError(f"suite {suite}: scene id {scene.id!r} is not of the form trial_<i|d>_<subgroup><nn>")
+            raise ValueError(f"suite {suite}: scene id {scene.id!r} is not of the form trial|hold_<i|d>_<subgroup><nn>")
         key = (scene.dependency, match["subgroup"])
         if per_subgroup is not None and taken[key] >= per_subgroup:
             continue
