@@ -27,6 +27,7 @@ from pegboard.model.decompose import DecomposeResult
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.decompose.commands import run_suite
 from pegboard.planning.decompose.stage import decompose_detailed
+from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
 
 logger = logging.getLogger("bench_decompose")
@@ -67,7 +68,10 @@ def main() -> None:
     perceive = NoisyTruthPerception(profile=args.perception_profile, seed=args.perception_seed).observe
     metrics = run_suite(args.suite, llm, perceive, args.run_dir, scene_ids=args.scenes, limit=args.limit,
                         on_scene=progress)
-    report = {"measured": metrics.as_dict(), "paper_c0_table_iii": PAPER_C0, "llm": f"{llm.name}/{llm.model}",
+    report = {"manifest": manifest({"suite": args.suite, "llm": args.llm, "replay": args.replay,
+                                    "perception_profile": args.perception_profile},
+                                   {"perception": args.perception_seed}),
+              "measured": metrics.as_dict(), "paper_c0_table_iii": PAPER_C0, "llm": f"{llm.name}/{llm.model}",
               "cache": {"hits": llm.hits, "misses": llm.misses}}
     print(json.dumps(report, indent=1))  # noqa: T201 - a benchmark script reports on stdout
 
