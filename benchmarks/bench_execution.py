@@ -40,6 +40,7 @@ from pegboard.execution.trials import run_trials, trial_suite  # noqa: E402
 from pegboard.execution.vision import WristCamera  # noqa: E402
 from pegboard.model import Pair, PairType, Part, PartKind, Pose, Scene, Shape, Task, TaskMode  # noqa: E402
 from pegboard.perception import oracle_observation  # noqa: E402
+from pegboard.provenance import manifest  # noqa: E402
 from pegboard.scenes import load_suite  # noqa: E402
 from pegboard.scenes.catalogue import CATALOGUE  # noqa: E402
 
@@ -146,7 +147,9 @@ def main() -> None:
         report, _ = run_trials(trial_suite(args.per_subgroup, suite=args.suite), options=options, run_dir=args.run_dir,
                                shard=(index, count))
         report = report.model_copy(update={"repair": args.repair})
-        out = report.model_dump(mode="json")
+        out = {"manifest": manifest({"suite": args.suite, "per_subgroup": args.per_subgroup, "repair": args.repair,
+                                     "shard": args.shard}, {"execution": options.seed}),
+               **report.model_dump(mode="json")}
     else:
         out = bench_spiral(args.clearances, args.errors, args.repeats, args.seed)
     text = json.dumps(out, indent=2)
