@@ -11,17 +11,11 @@ import argparse
 import json
 import time
 
-from pegboard.evaluation.association import associate
+from pegboard.evaluation.association import associate, translate_state
 from pegboard.perception import NoisyTruthPerception
 from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
-from pegboard.world import State, check_global_plan, global_plan, initial_state, perceived_state
-from pegboard.world.tokens import Token
-
-
-def in_scene_ids(state: State, mapping: dict[str, str]) -> State:
-    """A perceived state with its instance ids renamed to the associated scene part ids."""
-    return frozenset(Token(t.key, tuple(mapping.get(a, a) for a in t.args)) for t in state)
+from pegboard.world import check_global_plan, global_plan, initial_state, perceived_state
 
 
 def main() -> None:
@@ -41,7 +35,7 @@ def main() -> None:
         agree[profile] = 0
         for s in scenes:
             obs = perception.observe(s)
-            agree[profile] += in_scene_ids(perceived_state(obs), associate(obs, s)) == initial_state(s)
+            agree[profile] += translate_state(perceived_state(obs), associate(obs, s)) == initial_state(s)
     print(
         json.dumps(
             {

@@ -13,7 +13,7 @@ import argparse
 import json
 import random
 
-from pegboard.evaluation.association import associate
+from pegboard.evaluation.association import associate, translate_state
 from pegboard.evaluation.metrics import selection_metrics
 from pegboard.model import LocalPlan, Observation, Scene
 from pegboard.perception import NoisyTruthPerception
@@ -21,14 +21,10 @@ from pegboard.perception.standin import relation_miss_rate
 from pegboard.planning.decompose.pairs import PairSelectionError, select_pairs
 from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
-from pegboard.world import State, Token, initial_state, perceived_state
+from pegboard.world import initial_state, perceived_state
 
 SHUFFLES_PER_SCENE = 3
 """Shuffled-and-renamed copies of each observation checked for pair-selection invariance."""
-
-
-def _renamed(state: State, mapping: dict[str, str]) -> State:
-    return frozenset(Token(t.key, tuple(mapping.get(a, a) for a in t.args)) for t in state)
 
 
 def _relations(obs: Observation, scene: Scene, ids: dict[str, str]) -> dict[str, set[tuple[str, str]]]:
@@ -71,7 +67,7 @@ def main() -> None:
         obs = perception.observe(scene)
         ids = associate(obs, scene)
         complete_assoc += len(ids) == len(scene.parts)
-        state_equal += _renamed(perceived_state(obs), ids) == initial_state(scene)
+        state_equal += translate_state(perceived_state(obs), ids) == initial_state(scene)
         seen = _relations(obs, scene, ids)
         truth = {"rests_on": {(p.id, p.rests_on) for p in scene.parts if p.rests_on},
                  "mounted_on": {(p.id, p.mounted_on) for p in scene.parts if p.mounted_on}}

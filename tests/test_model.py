@@ -7,7 +7,7 @@ import json
 import pytest
 from pydantic import ValidationError
 
-from pegboard.evaluation.association import associate
+from pegboard.evaluation.association import instances_of
 from pegboard.model import (
     ARTIFACTS,
     SEMANTIC_GROUPS,
@@ -31,7 +31,7 @@ def _samples(scene: Scene) -> list:
     pair = scene.goal_pairs[0]
     lp = local_plan(scene, pair)
     gp = global_plan(scene)
-    instance_of = {part: inst for inst, part in associate(obs, scene).items()}
+    instance_of = instances_of(obs, scene)
     inst = obs.instance(instance_of[pair.male])
     ws = WorldState(
         pair_id=pair.id,

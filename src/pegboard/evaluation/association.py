@@ -24,6 +24,7 @@ from scipy.optimize import linear_sum_assignment
 
 from pegboard.model import GlobalPlan, LocalPlan, LocalPlanSet, Observation, Part, PartKind, PlanStep, Scene
 from pegboard.perception.standin import category_of
+from pegboard.world.tokens import State, Token
 
 ASSOCIATION_GATE_MM = 30.0
 """Largest association cost (mm) accepted; perceived poses are within a few mm of the truth."""
@@ -59,6 +60,17 @@ def associate(observation: Observation, scene: Scene, *, gate_mm: float = ASSOCI
         for i, j in zip(rows.tolist(), cols.tolist(), strict=True)
         if cost[i, j] <= gate_mm
     }
+
+
+def instances_of(observation: Observation, scene: Scene, *, gate_mm: float = ASSOCIATION_GATE_MM) -> dict[str, str]:
+    """Scene part id -> the instance perception reported for it (the inverse of :func:`associate`; parts it
+    missed are absent)."""
+    return {part: inst for inst, part in associate(observation, scene, gate_mm=gate_mm).items()}
+
+
+def translate_state(state: State, mapping: dict[str, str]) -> State:
+    """A symbolic state with every token argument renamed (unknown ids stay as they are)."""
+    return frozenset(Token(t.key, tuple(mapping.get(a, a) for a in t.args)) for t in state)
 
 
 def _rename(value: str, mapping: dict[str, str]) -> str:

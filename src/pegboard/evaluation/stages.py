@@ -66,11 +66,11 @@ def decompose_oracle(observation: Observation, instruction: str, *, scene: Scene
     minimal local plan of every goal pair of the scene's task, in perception's ids (through the evaluation's
     association). A goal pair with a part perception did not report is left out, as no planner could plan it.
     The instruction is not read: the oracle knows the task."""
-    from pegboard.evaluation.association import associate, translate_local_plan
+    from pegboard.evaluation.association import instances_of, translate_local_plan
     from pegboard.model import BASIC_ACTIONS
     from pegboard.world.oracle import local_plan
 
-    instance_of = {part: inst for inst, part in associate(observation, scene).items()}
+    instance_of = instances_of(observation, scene)
     plans = []
     for pair in scene.goal_pairs:
         oracle = local_plan(scene, pair)
@@ -141,7 +141,7 @@ def default_registry() -> StageRegistry:
     """A fresh registry with every built-in stage backend."""
     registry = StageRegistry()
     registry.register("P", "noisy-truth", perceive_noisy_truth)
-    registry.register("P", "oracle", perceive_oracle, reads_truth=True)
+    registry.register("P", "oracle", perceive_oracle)  # every P backend is given the scene; this one copies it
     registry.register("D", "llm", decompose_llm)
     registry.register("D", "fallback-only", decompose_fallback_only)
     registry.register("D", "oracle", decompose_oracle, reads_truth=True)

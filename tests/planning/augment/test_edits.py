@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from pegboard.evaluation.association import associate, translate_local_plan, translate_step
+from pegboard.evaluation.association import associate, instances_of, translate_local_plan, translate_step
 from pegboard.model import ActionName, LocalPlan, PlanStep
 from pegboard.perception import oracle_observation
 from pegboard.perception.standin import NoisyTruthPerception
@@ -108,7 +108,7 @@ def test_edit_targets_and_gear_on_shaft_suppression() -> None:
 
 def _instances(obs, scene) -> dict[str, str]:  # type: ignore[no-untyped-def]
     """Scene part id -> perception's instance id (the evaluation's association)."""
-    return {part: i for i, part in associate(obs, scene).items()}
+    return instances_of(obs, scene)
 
 
 def _basic(plan: LocalPlan) -> LocalPlan:

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pegboard.evaluation.association import associate
+from pegboard.evaluation.association import instances_of
 from pegboard.model import SEMANTIC_GROUPS
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.augment import (
@@ -76,7 +76,7 @@ def test_variant_features_flag_the_deviation() -> None:
     train = {s.id: s for s in load_suite("train").scenes}
     holding = next(s for s in train.values() if s.held_part)
     obs = NoisyTruthPerception(seed=3).observe(holding)
-    inst = {part: i for i, part in associate(obs, holding).items()}
+    inst = instances_of(obs, holding)
     pair = holding.goal_pairs[0].model_copy(update={"male": inst[holding.goal_pairs[0].male],
                                                     "female": inst[holding.goal_pairs[0].female]})
     js = delta_js(pair_view(obs, pair.male, pair.female), ref)

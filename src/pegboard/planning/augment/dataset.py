@@ -143,9 +143,9 @@ def samples_for(
 
 def instance_ids(observation: Observation, scene: Scene) -> dict[str, str]:
     """Scene part id -> the instance perception reported for it (parts it missed are absent)."""
-    from pegboard.evaluation.association import associate
+    from pegboard.evaluation.association import instances_of
 
-    return {part: inst for inst, part in associate(observation, scene).items()}
+    return instances_of(observation, scene)
 
 
 def stack(samples: Sequence[Sample]) -> tuple[np.ndarray, np.ndarray]:
