@@ -9,6 +9,15 @@ holds a part id) or from the current state (the part the target rests on, the pa
 Preconditions, add and delete lists are token templates over those roles. A template that mentions an
 optional role left unbound is skipped (e.g. picking a part that rests on nothing clears nothing).
 Preconditions are all positive; negation is expressed with complementary tokens (aligned/misaligned).
+
+``clear`` is *guarded*: an add of ``clear(y)`` takes effect only when, after the action's deletes, nothing else
+still rests on y (``on(_, y)``) or is inserted in it (``inserted(_, y)``). Picking one of two parts stacked on
+a hole therefore leaves the hole blocked. The guard is the one conditional effect of the domain; it is
+evaluated by :func:`ground` against the state the step is grounded in, so a :class:`GroundAction` is still a
+plain STRIPS action (the PDDL encoding writes it as a ``when`` effect over ``forall``).
+
+``localized`` is consumed by motion: every action that moves a part (pick, release, remove of the blocker,
+insert of the male) deletes that part's ``localized`` token, so a moved part must be looked at again.
 """
 
 from __future__ import annotations
@@ -141,7 +150,7 @@ ACTION_TABLE: dict[ActionName, ActionSchema] = {
             ),
             pre="holding(m) localized(f) clear(f) fixed(f) aligned(f) fits(m,f)",
             add="inserted(m,f) fixed(m) gripper_free",
-            delete="holding(m) movable(m) clear(f)",
+            delete="holding(m) movable(m) clear(f) localized(m)",
             fail="FAIL: Insert preconditions unmet",
             description="Insert the held male m into (or mount it onto) the female f, then open.",
         ),
@@ -150,9 +159,9 @@ ACTION_TABLE: dict[ActionName, ActionSchema] = {
             (Role("x", RoleSource.TARGET, _MOVABLE),),
             pre="holding(x)",
             add="gripper_free",
-            delete="holding(x)",
+            delete="holding(x) localized(x)",
             fail="FAIL: Release invalid/wasteful",
-            description="Place the held part x in a free zone of the table and open.",
+            description="Place the held part x in a free zone of the table and open; x's pose is unknown again.",
         ),
         _schema(
             ActionName.REMOVE,
@@ -162,9 +171,9 @@ ACTION_TABLE: dict[ActionName, ActionSchema] = {
             ),
             pre="gripper_free on(b,x) clear(b) movable(b)",
             add="clear(x)",
-            delete="on(b,x)",
+            delete="on(b,x) localized(b)",
             fail="FAIL: Remove preconditions unmet",
-            description="Clear x by moving its blocker b away (localize, pick, release of b).",
+            description="Clear x by moving its blocker b away (localize, pick, release of b); b's pose is unknown again.",
         ),
         _schema(
             ActionName.ALIGN,
@@ -267,14 +276,25 @@ def ground(step: PlanStep, state: State, kinds: dict[str, PartKind]) -> GroundAc
     def ground_all(templates: tuple[Template, ...]) -> frozenset[Token]:
         return frozenset(t for t in (tpl.ground(binding) for tpl in templates) if t is not None)
 
+    delete = ground_all(schema.delete)
+    add = frozenset(t for t in ground_all(schema.add) if t.key != "clear" or not covered(state - delete, t.args[0]))
     return GroundAction(
         name=step.action,
         binding=tuple(binding.items()),
         pre=ground_all(schema.pre),
-        add=ground_all(schema.add),
-        delete=ground_all(schema.delete),
+        add=add,
+        delete=delete,
         unbound_required=tuple(unbound),
     )
+
+
+COVERING_KEYS: frozenset[str] = frozenset({"on", "inserted"})
+"""Binary tokens whose second argument is covered by the first: ``clear(y)`` is false while one holds."""
+
+
+def covered(state: State, part: str) -> bool:
+    """Whether anything rests on or is inserted in ``part`` in ``state`` (the guard on adding ``clear``)."""
+    return any(t.key in COVERING_KEYS and t.args[1] == part for t in state)
 
 
 def step_for(action: ActionName, target: str, step_id: str, **roles: str) -> PlanStep:
