@@ -252,7 +252,7 @@ def test_a_plan_in_scene_ids_is_rejected_against_an_observation_with_its_own_ids
 def test_perceived_geometry_is_the_nearest_catalogue_entry(scenes: SceneFactory) -> None:
     for scene in (scenes.peg(Shape.SQUARE), scenes.gear(), scenes.gear_on_gear()):
         observation, _ = renamed_shuffled(oracle_observation(scene), global_plan(scene))
-        perceived = perceived_parts(observation, None)
+        perceived = perceived_parts(observation)
         by_pose = {(p.pose.x_m, p.pose.y_m, p.pose.z_m): p for p in scene.parts}
         for inst in observation.instances:
             if inst.id in perceived:

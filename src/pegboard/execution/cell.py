@@ -21,7 +21,6 @@ import mujoco
 import numpy as np
 
 from pegboard.execution.geometry import (
-    HUB_SHAFT_PIN_TOP_M,
     MM,
     PartGeometry,
     build_part,
@@ -40,7 +39,7 @@ from pegboard.execution.robot import (
     add_ur3,
     solve_ik,
 )
-from pegboard.model import Part, PartKind, Scene, Shape
+from pegboard.model import Part, PartKind, Scene
 from pegboard.scenes.catalogue import CATALOGUE, CatalogueEntry
 
 logger = logging.getLogger(__name__)
@@ -193,9 +192,6 @@ def _inscribed(entry: CatalogueEntry) -> float:
 def _add_scene_parts(spec: mujoco.MjSpec, scene: Scene, catalogue: Mapping[str, CatalogueEntry]
                      ) -> dict[str, tuple[Part, CatalogueEntry, PartGeometry]]:
     built: dict[str, tuple[Part, CatalogueEntry, PartGeometry]] = {}
-    by_id = {p.id: p for p in scene.parts}
-    hub_shafts = {p.mounted_on for p in scene.parts if p.shape is Shape.HUB_GEAR and p.mounted_on}
-    hub_shafts |= {pr.female for pr in scene.pairs if by_id[pr.male].shape is Shape.HUB_GEAR}
     for part in scene.parts:
         if part.kind is PartKind.GRIPPER:
             continue
@@ -208,8 +204,7 @@ def _add_scene_parts(spec: mujoco.MjSpec, scene: Scene, catalogue: Mapping[str, 
         if not static:
             fj = body.add_freejoint()
             fj.name = f"{part.id}_free"
-        pin = HUB_SHAFT_PIN_TOP_M if part.id in hub_shafts else None
-        geo = build_part(spec, body, part.id, entry, shaft_pin_top_m=pin)
+        geo = build_part(spec, body, part.id, entry)
         built[part.id] = (part, entry, geo)
     return built
 

@@ -172,8 +172,6 @@ class PartGeometry:
     """Females: height above the female's bottom at which a fully seated male's bottom face rests."""
 
 
-HUB_SHAFT_PIN_TOP_M = (SHAFT_COLLAR_MM + 8.0) * MM
-"""Top of a shaft that carries a hub gear: flush with the hub's disk top, below its stub."""
 GEAR_DISK_H_MM = 8.0
 """Thickness of every gear's toothed disk (catalogue GEAR_THICKNESS_MM)."""
 GEAR_GRASP_BELOW_TOP_M = 0.002
@@ -183,12 +181,9 @@ PAD_HEIGHT_M = 0.010
 GRASP_TOP_MARGIN_M = 0.0005
 
 
-def part_geometry(cat: CatalogueEntry, shaft_pin_top_m: float | None = None) -> PartGeometry:
-    """Dimensions the skills need, derived from the catalogue entry (and a shortened shaft pin, see
-    :func:`build_part`)."""
+def part_geometry(cat: CatalogueEntry) -> PartGeometry:
+    """Dimensions the skills need, derived from the catalogue entry alone."""
     h = cat.height_mm * MM
-    if cat.kind is PartKind.SHAFT and shaft_pin_top_m is not None:
-        h = shaft_pin_top_m
     if cat.kind is PartKind.PEG:
         return PartGeometry(h, cat.nominal_mm * MM, h - PAD_HEIGHT_M / 2 - GRASP_TOP_MARGIN_M)
     if cat.kind is PartKind.HOLE:
@@ -215,14 +210,9 @@ GEAR_RGBA = (0.2, 0.65, 0.35, 1.0)
 SHAFT_RGBA = (0.6, 0.6, 0.62, 1.0)
 
 
-def build_part(spec: mujoco.MjSpec, body: mujoco.MjsBody, name: str, cat: CatalogueEntry,
-               shaft_pin_top_m: float | None = None) -> PartGeometry:
-    """Add the geoms of catalogue part ``cat`` to ``body`` (names prefixed with ``name``).
-
-    ``shaft_pin_top_m`` shortens a shaft's pin: a shaft that carries a hub gear must end inside the hub (the
-    catalogue's 30 mm shaft would stick out through a hub gear's thinner stub, which no real part allows).
-    """
-    geo = part_geometry(cat, shaft_pin_top_m)
+def build_part(spec: mujoco.MjSpec, body: mujoco.MjsBody, name: str, cat: CatalogueEntry) -> PartGeometry:
+    """Add the geoms of catalogue part ``cat`` to ``body`` (names prefixed with ``name``)."""
+    geo = part_geometry(cat)
     if cat.kind is PartKind.PEG:
         _build_peg(spec, body, name, cat)
     elif cat.kind is PartKind.HOLE:

@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pegboard.execution.cell import Cell
-from pegboard.execution.geometry import HUB_SHAFT_PIN_TOP_M, MM, PartGeometry, part_geometry
+from pegboard.execution.geometry import MM, PartGeometry, part_geometry
 from pegboard.execution.runtime import CellRuntime, FTSample
 from pegboard.execution.vision import Detection, WristCamera, estimate_pose
-from pegboard.model import ActionName, Category, GlobalPlan, Instance, Observation, PartKind, Shape
+from pegboard.model import Category, GlobalPlan, Instance, Observation, PartKind, Shape
 from pegboard.scenes.catalogue import CATALOGUE, CatalogueEntry
 from pegboard.world.perceived import perceived_part
 
@@ -91,29 +91,18 @@ def nearest_entry(kind: PartKind, shape: Shape, size_mm: float | None, stub_mm: 
     return min(candidates, key=lambda e: (cost(e), e.id))
 
 
-def perceived_parts(observation: Observation, plan: GlobalPlan | None = None) -> dict[str, PerceivedPart]:
-    """Instance id -> :class:`PerceivedPart` for every non-gripper instance of ``observation``.
-
-    A shaft that carries a hub gear has a shortened pin (flush with the hub's disk): the robot knows this
-    from its CAD catalogue, and knows which shaft carries one from what it perceives (a hub gear seen
-    mounted on the shaft) and from what it is told to do (the plan inserts a perceived hub gear onto it).
-    """
+def perceived_parts(observation: Observation) -> dict[str, PerceivedPart]:
+    """Instance id -> :class:`PerceivedPart` for every non-gripper instance of ``observation``: the nearest
+    catalogue entry to what was perceived, and its CAD geometry (which depends on the part alone)."""
     bases = {inst.id: perceived_part(inst) for inst in observation.instances}
-    hub_ids = {pid for pid, p in bases.items() if p.shape is Shape.HUB_GEAR}
-    hub_shafts = {bases[h].mounted_on for h in hub_ids if bases[h].mounted_on}
-    if plan is not None:
-        for gs in plan.steps:
-            if gs.step.action is ActionName.INSERT and gs.step.target in hub_ids:
-                hub_shafts.add(str(gs.step.params.get("into")))
     out: dict[str, PerceivedPart] = {}
     for inst in observation.instances:
         base = bases[inst.id]
         if base.kind is PartKind.GRIPPER:
             continue
         entry = nearest_entry(base.kind, base.shape, inst.size_mm, inst.stub_mm)
-        pin = HUB_SHAFT_PIN_TOP_M if base.kind is PartKind.SHAFT and inst.id in hub_shafts else None
         out[inst.id] = PerceivedPart(id=inst.id, category=inst.category, kind=base.kind, shape=base.shape,
-                                     entry=entry, geometry=part_geometry(entry, shaft_pin_top_m=pin))
+                                     entry=entry, geometry=part_geometry(entry))
     return out
 
 
@@ -182,7 +171,7 @@ class RobotInterface:
         """The Observation the plan was made from."""
         self.plan = plan
         """The plan being executed (its steps carry the bound parameters)."""
-        self.perceived = perceived_parts(observation, plan)
+        self.perceived = perceived_parts(observation)
         """Instance id -> perceived part geometry (from the Observation and the catalogue)."""
 
     @classmethod

@@ -22,13 +22,16 @@ FIXTURE_MARGIN_MM = 14.0
 """Solid wall between the hole and the fixture block's edge, each side."""
 
 SHAFT_DIAMETER_MM: dict[SizeClass, float] = {SizeClass.S: 6.0, SizeClass.M: 8.0, SizeClass.L: 10.0}
-SHAFT_HEIGHT_MM = 30.0
 SHAFT_BASE_MM = 24.0
 """Diameter of the shaft's base flange (its footprint)."""
 SHAFT_COLLAR_MM = 4.0
 """Height of the flange a mounted gear rests on."""
 GEAR_OUTER_MM: dict[SizeClass, float] = {SizeClass.S: 30.0, SizeClass.M: 40.0, SizeClass.L: 50.0}
 GEAR_THICKNESS_MM = 8.0
+SHAFT_HEIGHT_MM = SHAFT_COLLAR_MM + GEAR_THICKNESS_MM
+"""Every shaft's pin ends flush with the top of a gear disk seated on its collar. A hub gear's stub is narrower
+than the shaft it sits on (HUB_STUB_SIZE), so a longer pin could never carry a hub gear; one length for every
+shaft means no part's geometry depends on what the task mounts on it."""
 HUB_STUB_HEIGHT_MM = 12.0
 HUB_STUB_SIZE: dict[SizeClass, SizeClass] = {SizeClass.M: SizeClass.S, SizeClass.L: SizeClass.M}
 """A hub gear of size M carries an S-size stub (same width as an S shaft), L carries M."""
