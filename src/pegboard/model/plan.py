@@ -10,6 +10,7 @@ from enum import Enum
 
 from pydantic import Field, model_validator
 
+from pegboard import graphs
 from pegboard.model.common import Artifact, Pose, StrictModel
 
 ParamValue = str | float | int | bool | list[float]
@@ -46,39 +47,17 @@ class PlanStep(StrictModel):
 
 
 def _check_dag(node_ids: list[str], edges: list[tuple[str, str]], where: str) -> None:
-    """Raise ValueError naming the problem if edges reference unknown nodes or form a cycle."""
+    """Raise ValueError naming the problem if edges reference unknown nodes or form a cycle (as a node path)."""
     known = set(node_ids)
     if len(known) != len(node_ids):
         raise ValueError(f"{where}: duplicate node ids")
-    succ: dict[str, list[str]] = {n: [] for n in node_ids}
     for src, dst in edges:
         for end in (src, dst):
             if end not in known:
                 raise ValueError(f"{where}.edges: unknown node id {end!r}")
-        succ[src].append(dst)
-    # Iterative DFS with colours; report the first cycle found as a node path.
-    colour = {n: 0 for n in node_ids}
-    for root in node_ids:
-        if colour[root]:
-            continue
-        stack: list[tuple[str, int]] = [(root, 0)]
-        path: list[str] = []
-        while stack:
-            node, idx = stack.pop()
-            if idx == 0:
-                colour[node] = 1
-                path.append(node)
-            if idx < len(succ[node]):
-                stack.append((node, idx + 1))
-                nxt = succ[node][idx]
-                if colour[nxt] == 1:
-                    cycle = path[path.index(nxt) :] + [nxt]
-                    raise ValueError(f"{where}.edges: cycle {' -> '.join(cycle)}")
-                if colour[nxt] == 0:
-                    stack.append((nxt, 0))
-            else:
-                colour[node] = 2
-                path.pop()
+    cycle = graphs.find_cycle(graphs.digraph(node_ids, edges))
+    if cycle is not None:
+        raise ValueError(f"{where}.edges: cycle {graphs.cycle_text(cycle)}")
 
 
 def topological_steps(steps: list[PlanStep], edges: list[tuple[str, str]]) -> list[PlanStep]:
@@ -88,26 +67,12 @@ def topological_steps(steps: list[PlanStep], edges: list[tuple[str, str]]) -> li
     """
     if not edges:
         return list(steps)
-    position = {s.id: i for i, s in enumerate(steps)}
-    indegree = {s.id: 0 for s in steps}
-    succ: dict[str, list[str]] = {s.id: [] for s in steps}
-    for a, b in edges:
-        succ[a].append(b)
-        indegree[b] += 1
-    ready = sorted((n for n, d in indegree.items() if d == 0), key=position.__getitem__)
-    out: list[str] = []
-    while ready:
-        node = ready.pop(0)
-        out.append(node)
-        for nxt in succ[node]:
-            indegree[nxt] -= 1
-            if indegree[nxt] == 0:
-                ready.append(nxt)
-                ready.sort(key=position.__getitem__)
-    if len(out) != len(steps):
-        raise ValueError("step graph has a cycle")
+    try:
+        order = graphs.topological_order(graphs.digraph([s.id for s in steps], edges))
+    except graphs.CycleError as err:
+        raise ValueError(f"step graph has a cycle: {graphs.cycle_text(err.cycle)}") from err
     by_id = {s.id: s for s in steps}
-    return [by_id[n] for n in out]
+    return [by_id[n] for n in order]
 
 
 class Attempt(StrictModel):
