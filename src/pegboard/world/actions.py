@@ -22,6 +22,8 @@ insert of the male) deletes that part's ``localized`` token, so a moved part mus
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 from enum import Enum
 
@@ -173,7 +175,9 @@ ACTION_TABLE: dict[ActionName, ActionSchema] = {
             add="clear(x)",
             delete="on(b,x) localized(b)",
             fail="FAIL: Remove preconditions unmet",
-            description="Clear x by moving its blocker b away (localize, pick, release of b); b's pose is unknown again.",
+            description=(
+                "Clear x by moving its blocker b away (localize, pick, release of b); b's pose is unknown again."
+            ),
         ),
         _schema(
             ActionName.ALIGN,
@@ -196,7 +200,7 @@ class GroundingError(ValueError):
     """A step cannot be grounded: unknown part, wrong kind of part for a role, missing role param."""
 
 
-def held_part(state: State) -> str | None:
+def held_part(state: StateLike) -> str | None:
     """The part the gripper holds in ``state``, if any.
 
     A dry run is optimistic (a step with unmet preconditions still applies its effects), so a wrong plan can
@@ -204,11 +208,15 @@ def held_part(state: State) -> str | None:
     iteration (string hashing, randomised per process) happens to yield first, so that FAIL/GUIDE lines, the
     prompts built from them and their response-cache keys are the same in every process.
     """
+    if isinstance(state, LiveState):
+        return state.held_part()
     return min((t.args[0] for t in state if t.key == "holding"), default=None)
 
 
-def support_of(state: State, part: str) -> str | None:
+def support_of(state: StateLike, part: str) -> str | None:
     """The part ``part`` rests on in ``state``, if any (the smallest id if an optimistic state has several)."""
+    if isinstance(state, LiveState):
+        return state.support_of(part)
     return min((t.args[1] for t in state if t.key == "on" and t.args[0] == part), default=None)
 
 
@@ -223,9 +231,10 @@ class GroundAction:
     delete: frozenset[Token]
     unbound_required: tuple[str, ...] = ()
 
-    def missing(self, state: State) -> list[str]:
+    def missing(self, state: StateLike) -> list[str]:
         """Preconditions false in ``state``, as strings; an unbound required role shows as ``key(?)``."""
-        out = sorted(str(t) for t in self.pre - state)
+        # Membership tests only (no set difference), so this costs O(|pre|) on a frozenset and a LiveState.
+        out = sorted(str(t) for t in self.pre if t not in state)
         bound = dict(self.binding)
         for tpl in ACTION_TABLE[self.name].pre:
             if any(r in self.unbound_required for r in tpl.roles):
@@ -233,12 +242,18 @@ class GroundAction:
         return out
 
     def apply(self, state: State) -> State:
-        """STRIPS successor: (state - delete) | add. Does not check preconditions."""
-        return frozenset((state - self.delete) | self.add)
+        """STRIPS successor: (state - delete) | add, as a new frozen state. Does not check preconditions.
+
+        This copies ``state``; a long dry run applies actions in place instead (:meth:`LiveState.apply`).
+        """
+        return (state - self.delete) | self.add
 
 
-def ground(step: PlanStep, state: State, kinds: dict[str, PartKind]) -> GroundAction:
+def ground(step: PlanStep, state: StateLike, kinds: dict[str, PartKind]) -> GroundAction:
     """Bind a plan step's roles against ``state``; ``kinds`` maps every known part id to its kind.
+
+    ``state`` may be a frozen :data:`State` or a :class:`LiveState`; on a LiveState grounding reads its indexes
+    and costs O(size of the action), independent of the size of the state.
 
     Raises :class:`GroundingError` naming the step and role when a part id is unknown, of the wrong kind,
     or a required role param is missing.
@@ -277,7 +292,10 @@ def ground(step: PlanStep, state: State, kinds: dict[str, PartKind]) -> GroundAc
         return frozenset(t for t in (tpl.ground(binding) for tpl in templates) if t is not None)
 
     delete = ground_all(schema.delete)
-    add = frozenset(t for t in ground_all(schema.add) if t.key != "clear" or not covered(state - delete, t.args[0]))
+    # The guard on clear (module docstring): covered in the state after the deletes.
+    add = frozenset(
+        t for t in ground_all(schema.add) if t.key != "clear" or not _covered_after(state, t.args[0], delete)
+    )
     return GroundAction(
         name=step.action,
         binding=tuple(binding.items()),
@@ -292,9 +310,124 @@ COVERING_KEYS: frozenset[str] = frozenset({"on", "inserted"})
 """Binary tokens whose second argument is covered by the first: ``clear(y)`` is false while one holds."""
 
 
-def covered(state: State, part: str) -> bool:
+def covered(state: StateLike, part: str) -> bool:
     """Whether anything rests on or is inserted in ``part`` in ``state`` (the guard on adding ``clear``)."""
-    return any(t.key in COVERING_KEYS and t.args[1] == part for t in state)
+    return _covered_after(state, part, frozenset())
+
+
+def _covered_after(state: StateLike, part: str, delete: frozenset[Token]) -> bool:
+    """Whether ``part`` is covered in ``state - delete``, without building that set."""
+    if isinstance(state, LiveState):
+        return any(t not in delete for t in state.coverers(part))
+    return any(t.key in COVERING_KEYS and t.args[1] == part and t not in delete for t in state)
+
+
+@dataclass(frozen=True)
+class Delta:
+    """What one applied action changed: the tokens it made true and the tokens it made false.
+
+    Only real changes: ``added`` were false before, ``removed`` were true before and are false after.
+    """
+
+    added: frozenset[Token]
+    removed: frozenset[Token]
+
+
+class LiveState(AbstractSet[Token]):
+    """A mutable world state with the indexes that grounding reads, for long dry runs.
+
+    A frozen :data:`State` must be copied to apply an action, and :func:`ground` scans it for the held part, a
+    part's support and the coverers of a part. A LiveState applies an action in place and keeps those three
+    lookups indexed, so one step costs O(size of its effects) rather than O(size of the state). It is a
+    read-only :class:`~collections.abc.Set` of tokens (``in``, ``<=``, iteration), so :meth:`GroundAction.missing`
+    and goal tests read it like a frozen state; :meth:`freeze` returns one.
+    """
+
+    __slots__ = ("_tokens", "_held", "_supports", "_coverers")
+
+    def __init__(self, tokens: Iterable[Token] = ()) -> None:
+        self._tokens: set[Token] = set(tokens)
+        self._held: set[str] = set()
+        self._supports: dict[str, set[str]] = {}
+        self._coverers: dict[str, set[Token]] = {}
+        for token in self._tokens:
+            self._index(token)
+
+    def __contains__(self, token: object) -> bool:
+        return token in self._tokens
+
+    def __iter__(self) -> Iterator[Token]:
+        return iter(self._tokens)
+
+    def __len__(self) -> int:
+        return len(self._tokens)
+
+    def __repr__(self) -> str:
+        return f"LiveState({sorted(map(str, self._tokens))})"
+
+    def held_part(self) -> str | None:
+        """The part in the gripper (the smallest id if an optimistic state holds several); see :func:`held_part`."""
+        return min(self._held, default=None)
+
+    def support_of(self, part: str) -> str | None:
+        """The part ``part`` rests on (the smallest id if several); see :func:`support_of`."""
+        return min(self._supports.get(part, ()), default=None)
+
+    def coverers(self, part: str) -> frozenset[Token]:
+        """The covering tokens (:data:`COVERING_KEYS`) whose covered argument is ``part``."""
+        return frozenset(self._coverers.get(part, ()))
+
+    def freeze(self) -> State:
+        """The current state as a frozen :data:`State` (a copy: O(size of the state))."""
+        return frozenset(self._tokens)
+
+    def apply(self, action: GroundAction) -> Delta:
+        """Apply ``action``'s STRIPS effects in place, (state - delete) | add; returns what changed.
+
+        Does not check preconditions (like :meth:`GroundAction.apply`).
+        """
+        removed = frozenset(t for t in action.delete if t in self._tokens and t not in action.add)
+        added = frozenset(t for t in action.add if t not in self._tokens)
+        for token in removed:
+            self._discard(token)
+        for token in added:
+            self._add(token)
+        return Delta(added=added, removed=removed)
+
+    def revert(self, delta: Delta) -> None:
+        """Undo a :class:`Delta` returned by :meth:`apply` (the last one applied)."""
+        for token in delta.added:
+            self._discard(token)
+        for token in delta.removed:
+            self._add(token)
+
+    def _add(self, token: Token) -> None:
+        if token not in self._tokens:
+            self._tokens.add(token)
+            self._index(token)
+
+    def _index(self, token: Token) -> None:
+        if token.key == "holding":
+            self._held.add(token.args[0])
+        elif token.key in COVERING_KEYS:
+            self._coverers.setdefault(token.args[1], set()).add(token)
+            if token.key == "on":
+                self._supports.setdefault(token.args[0], set()).add(token.args[1])
+
+    def _discard(self, token: Token) -> None:
+        if token not in self._tokens:
+            return
+        self._tokens.discard(token)
+        if token.key == "holding":
+            self._held.discard(token.args[0])
+        elif token.key in COVERING_KEYS:
+            self._coverers[token.args[1]].discard(token)
+            if token.key == "on":
+                self._supports[token.args[0]].discard(token.args[1])
+
+
+StateLike = State | LiveState
+"""What grounding and precondition checks accept: a frozen state or a live one."""
 
 
 def step_for(action: ActionName, target: str, step_id: str, **roles: str) -> PlanStep:

@@ -22,7 +22,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from pegboard.model import ActionName, GlobalPlan, GlobalStep, LocalPlan, Pair, PartKind, PlanSource, PlanStep, Scene
-from pegboard.world.actions import ACTION_TABLE, GroundAction, GroundingError, RoleSource, ground, held_part, support_of
+from pegboard.world.actions import ACTION_TABLE, GroundAction, GroundingError, LiveState, RoleSource, ground, held_part
 from pegboard.world.goals import GoalSpec, goal_spec
 from pegboard.world.state import goal_token, initial_state, part_kinds
 from pegboard.world.tokens import State, Token
@@ -54,15 +54,19 @@ class _Move:
 class _Grounder:
     """Enumerates applicable moves for one scene, caching plan steps and groundings.
 
-    A grounding depends on the state only through the target's support and the held part, so it is cached
-    under (step, support, held); this keeps A* from rebuilding the same objects thousands of times.
+    A grounding depends on the state only through the target's support, the held part and, for the guard on
+    ``clear`` (:mod:`pegboard.world.actions`), the tokens that cover the parts it binds; so it is cached under
+    (step, support, held, those covering tokens). Keying on support and held alone would reuse a grounding
+    made while a second blocker still rested on the support (its ``clear`` suppressed) after that blocker was
+    gone, and no plan would ever clear a part two others rest on. The cache keeps A* from rebuilding the same
+    objects thousands of times.
     """
 
     def __init__(self, scene: Scene) -> None:
         self.kinds = part_kinds(scene)
         self.parts = sorted(p.id for p in scene.parts if p.kind is not PartKind.GRIPPER)
         self._steps: dict[tuple[str, str, str], PlanStep] = {}
-        self._ground: dict[tuple[tuple[str, str, str], str | None, str | None], GroundAction | None] = {}
+        self._ground: dict[tuple[object, ...], GroundAction | None] = {}
 
     def _step(self, action: ActionName, target: str, param: str = "", value: str = "") -> tuple[str, str, str]:
         key = (action.value, target, value)
@@ -71,8 +75,7 @@ class _Grounder:
             self._steps[key] = PlanStep(id="s", action=action, target=target, params=params)
         return key
 
-    def _candidates(self, state: State) -> Iterator[tuple[str, str, str]]:
-        held = held_part(state)
+    def _candidates(self, state: State, held: str | None) -> Iterator[tuple[str, str, str]]:
         for x in self.parts:
             kind = self.kinds[x]
             for action in (ActionName.LOCALIZE, ActionName.PICK, ActionName.ALIGN):
@@ -89,14 +92,18 @@ class _Grounder:
 
     def applicable(self, state: State) -> list[_Move]:
         """All steps whose roles ground and whose preconditions hold in ``state``, in a deterministic order."""
-        held = held_part(state)
+        # One indexed view per expansion: support, held part and coverers in O(1) instead of a scan per candidate.
+        view = LiveState(state)
+        held = view.held_part()
         moves: list[_Move] = []
-        for key in self._candidates(state):
+        for key in self._candidates(state, held):
             step = self._steps[key]
-            cache_key = (key, support_of(state, step.target), held)
+            support = view.support_of(step.target)
+            bound = (step.target, key[2], support, held)
+            cache_key = (key, support, held, tuple(view.coverers(p) if p else None for p in bound))
             if cache_key not in self._ground:
                 try:
-                    self._ground[cache_key] = ground(step, state, self.kinds)
+                    self._ground[cache_key] = ground(step, view, self.kinds)
                 except GroundingError:
                     self._ground[cache_key] = None
             action = self._ground[cache_key]

@@ -227,8 +227,8 @@ def dry_run_check(steps: Sequence[PlanStep], edges: Sequence[tuple[str, str]], c
     fail: list[str] = []
     deferred: list[str] = []
     deleted: set[Token] = set()
-    state = ctx.start
-    for outcome in simulate(order, ctx.start, ctx.kinds):
+    trace = simulate(order, ctx.start, ctx.kinds)
+    for outcome in trace:
         message = ACTION_TABLE[outcome.step.action].fail_message
         if outcome.error:
             fail.append(f"{message}: {_label(outcome.step)}: {outcome.error.split(': ', 1)[-1]}")
@@ -238,8 +238,8 @@ def dry_run_check(steps: Sequence[PlanStep], edges: Sequence[tuple[str, str]], c
         if hard:
             fail.append(f"{message}: {_label(outcome.step)} missing {', '.join(hard)}")
         deferred.extend(f"{t} before {outcome.step.id}" for t in soft)
-        deleted |= set(state - outcome.state_after)
-        state = outcome.state_after
+        deleted |= outcome.removed
+    state = trace.final_state
     if ctx.goal not in state:
         male, female = ctx.pair.male, ctx.pair.female
         fail.append(f"{FAIL_GOAL}: {ctx.goal} is false at the end; the plan must insert {male} into {female}")
