@@ -10,22 +10,31 @@ order, and pairs come back in a geometric order too. Geometrically identical can
 for two L hexagon pegs) are interchangeable, and the task's goals are equivalence classes, so either
 assignment is right; the distance term makes the choice the nearer one.
 
-The instruction then filters the matching: macro ("assemble everything") keeps all pairs; category
-("square peg-in-hole") keeps pairs of that type; attribute ("smallest circle peg-in-hole") keeps the one
-pair of that type whose male is smallest or largest by estimated size.
+The instruction (read by :mod:`pegboard.planning.decompose.instructions`) then filters the matching: macro
+("assemble everything") keeps all pairs; category ("square peg-in-hole") keeps pairs of that type; attribute
+("smallest circle peg-in-hole") keeps the one pair of that type whose male is smallest or largest by estimated
+size. A kept pair whose female perception does not see fixed (a hub gear loose on the table, or in the
+gripper) cannot be assembled until that female is mounted, so the pair of the matching that mounts it is added
+as a prerequisite, recursively (:func:`prerequisite_closure`); :func:`select_pairs_detailed` says which pairs
+were asked for and which were added.
 """
 
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from pegboard.model import Observation, Pair, PairType, Part, PartKind, Shape, TaskMode
-from pegboard.scenes.catalogue import CLEARANCE_MM, PAIR_PHRASE
+from pegboard.planning.decompose.instructions import (
+    InstructionError,
+    PairSelectionError,
+    TaskIntent,
+    parse_instruction,
+)
+from pegboard.scenes.catalogue import CLEARANCE_MM
 from pegboard.world import State, perceived_part, perceived_state, tok
 
 NOMINAL_CLEARANCE_MM = CLEARANCE_MM
@@ -34,52 +43,15 @@ FIT_WEIGHT_MM_PER_MM = 10.0
 """Cost (mm of XY distance) of one mm of size-fit residual: fit dominates, distance breaks near-ties."""
 _INFEASIBLE = 1e9
 
-SMALLEST_WORDS = ("smallest", "smaller", "small", "tiniest", "minimum")
-LARGEST_WORDS = ("largest", "biggest", "larger", "bigger", "large", "big", "maximum")
 _PEG_PAIR = {Shape.CIRCLE: PairType.CIRCLE_PEG_IN_HOLE, Shape.HEXAGON: PairType.HEXAGON_PEG_IN_HOLE,
              Shape.SQUARE: PairType.SQUARE_PEG_IN_HOLE}
 
 
-class PairSelectionError(ValueError):
-    """The instruction cannot be understood or selects nothing in this observation."""
-
-
-@dataclass(frozen=True)
-class TaskIntent:
-    """What an instruction asks for: a mode, optionally a pair type and a size extreme."""
-
-    mode: TaskMode
-    pair_type: PairType | None = None
-    smallest: bool | None = None
-
-
-def parse_instruction(instruction: str, mode: TaskMode | None = None) -> TaskIntent:
-    """Read the instruction's mode, pair type and size word; ``mode`` overrides the inferred mode."""
-    text = " ".join(instruction.lower().replace("_", " ").split())
-    pair_type = next((t for t, phrase in PAIR_PHRASE.items() if phrase in text), None)
-    if pair_type is None:
-        # Looser forms: "square pegs", "gears on shafts".
-        loose = {PairType.GEAR_ON_GEAR: r"gear\w* on gear", PairType.GEAR_ON_SHAFT: r"gear\w* on shaft",
-                 PairType.CIRCLE_PEG_IN_HOLE: r"circ\w* peg", PairType.HEXAGON_PEG_IN_HOLE: r"hex\w* peg",
-                 PairType.SQUARE_PEG_IN_HOLE: r"square peg"}
-        pair_type = next((t for t, pat in loose.items() if re.search(pat, text)), None)
-    words = set(re.findall(r"[a-z]+", text))
-    smallest: bool | None = None
-    if words & set(SMALLEST_WORDS):
-        smallest = True
-    elif words & set(LARGEST_WORDS):
-        smallest = False
-    inferred = (
-        TaskMode.ATTRIBUTE if smallest is not None and pair_type is not None
-        else TaskMode.CATEGORY if pair_type is not None
-        else TaskMode.MACRO
-    )
-    chosen = mode or inferred
-    if chosen is not TaskMode.MACRO and pair_type is None:
-        raise PairSelectionError(f"instruction {instruction!r}: names no pair type (e.g. 'square peg-in-hole')")
-    if chosen is TaskMode.ATTRIBUTE and smallest is None:
-        raise PairSelectionError(f"instruction {instruction!r}: attribute mode needs 'smallest' or 'largest'")
-    return TaskIntent(chosen, pair_type if chosen is not TaskMode.MACRO else None, smallest)
+__all__ = [
+    "InstructionError", "PairSelection", "PairSelectionError", "TaskIntent", "candidate_pairs", "geometric_key",
+    "match_pairs", "opening_mm", "pair_cost", "pair_id", "pair_type_of", "parse_instruction",
+    "prerequisite_closure", "select_pairs", "select_pairs_detailed",
+]
 
 
 def pair_type_of(male: Part, female: Part) -> PairType | None:
@@ -162,24 +134,79 @@ def match_pairs(candidates: dict[str, list[str]], parts: dict[str, Part]) -> dic
     }
 
 
-def select_pairs(observation: Observation, instruction: str, *, mode: TaskMode | None = None) -> list[Pair]:
-    """The assembly pairs the instruction asks for, as :class:`~pegboard.model.Pair` (ids ``male-female``).
+@dataclass(frozen=True)
+class PairSelection:
+    """The outcome of pair selection: what the instruction asked for and what its goals depend on."""
 
-    Pairs are ordered by the male's position (:func:`geometric_key`), with pairs whose parts perception saw
-    occluded last (the order does not constrain execution; the global stage orders steps). Neither the
-    selection nor the order depends on the order or the ids of the instances.
+    intent: TaskIntent
+    pairs: tuple[Pair, ...]
+    """Every pair to plan, requested and added, in planning order."""
+    added: tuple[Pair, ...]
+    """The prerequisite pairs among ``pairs`` (same order): pairs of the matching that mount a selected pair's
+    female that perception does not see fixed, recursively. The instruction did not ask for them."""
+    unfixed: tuple[str, ...] = ()
+    """Females of selected pairs that are not seen fixed and that no pair of the matching mounts (their pairs
+    cannot be assembled as perceived; the dry-run check will say so)."""
+
+    @property
+    def requested(self) -> tuple[Pair, ...]:
+        """The pairs the instruction asked for, in planning order."""
+        added = {p.id for p in self.added}
+        return tuple(p for p in self.pairs if p.id not in added)
+
+
+def prerequisite_closure(
+    chosen: list[Pair], matching: list[Pair], state: State
+) -> tuple[list[Pair], list[str]]:
+    """Pairs of ``matching`` that must be assembled so that every female of ``chosen`` is fixed, recursively,
+    and the females no pair of ``matching`` mounts.
+
+    A female is ready when ``fixed(f)`` holds in the perceived ``state``; otherwise the pair whose male is that
+    female (a hub gear onto its shaft) is needed first, and its own female in turn.
+    """
+    by_male = {p.male: p for p in matching}
+    have = {p.id for p in chosen}
+    added: list[Pair] = []
+    unfixed: list[str] = []
+    queue = list(chosen)
+    while queue:
+        pair = queue.pop(0)
+        female = pair.female
+        if tok("fixed", female) in state:
+            continue
+        mount = by_male.get(female)
+        if mount is None:
+            if female not in unfixed:
+                unfixed.append(female)
+            continue
+        if mount.id not in have:
+            have.add(mount.id)
+            added.append(mount)
+            queue.append(mount)
+    return added, unfixed
+
+
+def select_pairs_detailed(
+    observation: Observation, instruction: str, *, mode: TaskMode | None = None
+) -> PairSelection:
+    """The pairs the instruction asks for and the prerequisite pairs they need (see the module docstring).
+
+    Raises :class:`~pegboard.planning.decompose.instructions.InstructionError` for an instruction that cannot
+    be understood and :class:`PairSelectionError` for one that selects no pair in this observation. Neither
+    the selection nor the order depends on the order or the ids of the instances.
     """
     intent = parse_instruction(instruction, mode)
     s0 = perceived_state(observation)
     parts = {inst.id: perceived_part(inst) for inst in observation.instances}
     matching = match_pairs(candidate_pairs(observation, s0), parts)
-    pairs: list[Pair] = []
+    every: list[Pair] = []
     for male in sorted(matching, key=lambda m: geometric_key(parts[m])):
         female = matching[male]
         ptype = pair_type_of(parts[male], parts[female])
         if ptype is None:  # pragma: no cover - candidate_pairs only keeps typed combinations
             continue
-        pairs.append(Pair(id=pair_id(male, female), type=ptype, male=male, female=female))
+        every.append(Pair(id=pair_id(male, female), type=ptype, male=male, female=female))
+    pairs = every
     if intent.pair_type is not None:
         pairs = [p for p in pairs if p.type is intent.pair_type]
     if intent.mode is TaskMode.ATTRIBUTE and pairs:
@@ -188,6 +215,27 @@ def select_pairs(observation: Observation, instruction: str, *, mode: TaskMode |
         pairs = [pick(pairs, key=lambda p: (size[p.id], geometric_key(parts[p.male])))]
     if not pairs:
         raise PairSelectionError(f"instruction {instruction!r} selects no assembly pair in {observation.scene_id}")
+    added, unfixed = prerequisite_closure(pairs, every, s0)
     blocked = {inst.id for inst in observation.instances if tok("clear", inst.id) not in s0}
-    pairs.sort(key=lambda p: (p.male in blocked or p.female in blocked, geometric_key(parts[p.male])))
-    return pairs
+
+    def order(p: Pair) -> tuple[bool, tuple[float, float, float, float, str]]:
+        # Pairs whose parts perception saw blocked go last (the order does not constrain execution).
+        return (p.male in blocked or p.female in blocked, geometric_key(parts[p.male]))
+
+    return PairSelection(
+        intent=intent,
+        pairs=tuple(sorted([*pairs, *added], key=order)),
+        added=tuple(sorted(added, key=order)),
+        unfixed=tuple(sorted(unfixed, key=lambda f: geometric_key(parts[f]))),
+    )
+
+
+def select_pairs(observation: Observation, instruction: str, *, mode: TaskMode | None = None) -> list[Pair]:
+    """Every pair to plan for the instruction, as :class:`~pegboard.model.Pair` (ids ``male-female``): the
+    requested pairs and their prerequisite pairs (:func:`select_pairs_detailed` tells them apart).
+
+    Pairs are ordered by the male's position (:func:`geometric_key`), with pairs whose parts perception saw
+    occluded last (the order does not constrain execution; the global stage orders steps). Neither the
+    selection nor the order depends on the order or the ids of the instances.
+    """
+    return list(select_pairs_detailed(observation, instruction, mode=mode).pairs)
