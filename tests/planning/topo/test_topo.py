@@ -19,7 +19,7 @@ from pegboard.planning.topo import (
     topo,
 )
 from pegboard.planning.topo.dependencies import provides
-from pegboard.planning.topo.graph import Node, find_cycle
+from pegboard.planning.topo.graph import Node, find_cycle, gripper_blocks
 from pegboard.planning.topo.sort import decompose_chains
 from pegboard.scenes import load_suite
 from pegboard.world.actions import ground
@@ -74,7 +74,12 @@ def test_global_ids_implicit_chain_and_pre_eff_from_the_action_table() -> None:
     for node_id, step in zip(gids, first.nodes, strict=True):
         action = ground(step, state, part_kinds(scene))
         assert graph.nodes[node_id].pre == action.pre
-        assert graph.nodes[node_id].eff == {(t, True) for t in action.add} | {(t, False) for t in action.delete}
+        # Eff is the effective change in the pair's own state (no-op adds and deletes left out, as in
+        # Delta(F_i)); every atom the action may falsify stays in ``deletes`` for threat analysis.
+        assert graph.nodes[node_id].eff == {(t, True) for t in action.add - state} | {
+            (t, False) for t in action.delete & state
+        }
+        assert graph.nodes[node_id].deletes == action.delete
         state = action.apply(state)
     # Delta(F_i) is the pair's net change: no-ops filtered, the goal token among its adds.
     male, female = first.nodes[-1].target, first.nodes[-1].params["into"]
@@ -171,10 +176,15 @@ def test_chain_decomposition_cuts_external_contacts() -> None:
     members = [g for c in chains for g in c.members]
     assert sorted(members) == sorted(graph.nodes)  # a partition
     contacts = {g for e in result.cross.edges for g in e}
+    blocks = gripper_blocks(graph)
+    assert any(len(b) > 1 and contacts & set(b) for b in blocks.values())  # a cross edge into a gripper block
     for chain in chains:
         if len(chain.members) > 1:
-            assert not contacts & set(chain.members)
+            # A chain is contact-free, or it is one whole gripper block that a cross edge points into.
+            assert not contacts & set(chain.members) or blocks[chain.members[0]] == chain.members
             assert all(b in graph.succ[a] for a, b in zip(chain.members, chain.members[1:], strict=False))
+        for g in chain.members:  # blocks are never split across chains
+            assert set(blocks[g]) <= set(chain.members)
 
 
 def test_without_staging_pairs_interleave() -> None:

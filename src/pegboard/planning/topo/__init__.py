@@ -4,11 +4,14 @@
 from an explicit initial state and also returns what each algorithm did. Algorithms 4-6 live in
 :mod:`.dependencies` and :mod:`.sort`; the global graph and Pre/Eff extraction in :mod:`.graph`.
 
-Where the paper is silent, the choices are documented where they are made: signed-literal effects and
-atom keys (:mod:`.dependencies`), Delta(F_i) as the pair's net change, mutual providers resolved in input
-order, transitive internal predecessors in the pruning, node removal after pruning, a demand-driven DFS for
-the coarse topological sort (:mod:`.sort`), and one extension beyond the paper that is on by default and
-switchable (``TopoConfig.protect_initial``): protecting initial-state tokens from other pairs' deletions.
+Where the paper is silent, the choices are documented where they are made: signed-literal effects (effective
+in the pair's own state) and atom keys (:mod:`.graph`, :mod:`.dependencies`), Delta(F_i) as the pair's net
+change, mutual providers resolved by what each side provides (scarcest token first, never by input position),
+transitive internal predecessors in the pruning, node removal after pruning, gripper blocks that the staged
+sort keeps atomic and a demand-driven DFS for the coarse topological sort (:mod:`.sort`), and one extension
+beyond the paper that is on by default and switchable (``TopoConfig.protect_initial``): causal-link
+protection, ordering another pair's step that may destroy a token before that token's supporter or after its
+consumer. The DAG routines are :mod:`pegboard.graphs` (networkx).
 """
 
 from pegboard.planning.topo.dependencies import projection, provides

@@ -7,18 +7,35 @@ literal in it makes true an atom in ``U(y)``. A provider that *falsifies* someth
 sets unrelated values of those atoms, therefore gives no edge.
 
 Mutual providers. When the gripper starts occupied every pair can end with ``gripper_free`` true, so pairs
-can project onto each other symmetrically; the paper does not say how such mutual edges are broken. Here
-candidate edges are considered in input pair order and one that would close a directed cycle is rejected
-(recorded in :attr:`CrossInference.rejected`), i.e. the earlier pair provides. With
-``resolve_mutual=False`` every edge is kept and the staged sort then reports the cycle.
+can project onto each other symmetrically; the paper does not say how such mutual edges are broken. Here they
+are resolved by what each side provides: every candidate edge is scored by how many pairs could give its
+consumer the scarcest token it carries, and edges are added scarcest first, so an edge that carries the only
+provider of a token (``fixed(hub)`` for a gear that sits on a hub gear) is always kept, and an edge that only
+carries an interchangeable token (``gripper_free``, which every pair provides) is the one rejected when it would
+close a cycle (recorded in :attr:`CrossInference.rejected`). Input position breaks ties only between edges that
+provide equally scarce tokens, where any acyclic choice gives the same state. With ``resolve_mutual=False``
+every edge is kept and the staged sort then reports the cycle.
+
+Causal-link protection (:func:`protect_causal_links`, an extension beyond the paper, on by default). Every
+non-gripper precondition of a surviving step has a supporter: the pair's own latest earlier step that makes it
+true, else ``S0_init``, else an external predecessor that provides it. Another step that may falsify that atom
+(its ground delete list, which under the action table includes a part's ``localized`` whenever the part moves)
+is ordered before the supporter (demotion) or after the consumer (promotion), whichever keeps the graph, with
+gripper blocks contracted, acyclic. ``gripper_free`` is left to the gripper blocks and Algorithm 4's edges: the
+free gripper is a resource every segment consumes and restores, not a causal link. ``holding(x)`` is a link:
+a pair that aligns a hole with the part held from the start must do so before another pair inserts that part.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from pegboard.planning.topo.graph import GlobalGraph, Literal, Node, unmet
-from pegboard.world.tokens import State, Token
+from pegboard import graphs
+from pegboard.graphs import IncrementalOrder
+from pegboard.planning.topo.graph import GlobalGraph, Literal, Node, gripper_blocks, unmet
+from pegboard.world.tokens import State, Token, tok
+
+_GRIPPER_FREE = tok("gripper_free")
 
 
 @dataclass
@@ -44,71 +61,8 @@ def provides(delta: frozenset[Literal], node: Node, s0: State) -> bool:
     return all(value and atom in missing for atom, value in proj)
 
 
-def _ancestors(graph: GlobalGraph, target: str) -> set[str]:
-    """Nodes of target's pair that reach target through internal edges (target included)."""
-    out = {target}
-    stack = [target]
-    while stack:
-        for u in graph.internal_preds(stack.pop()):
-            if u not in out:
-                out.add(u)
-                stack.append(u)
-    return out
-
-
-class PairOrder:
-    """Incremental cycle detection on the pair-level graph (a dynamic topological order, Pearce-Kelly style).
-
-    Pairs keep a position in a topological order of the pair graph; an edge that goes forward in that order
-    can never close a cycle and costs O(1). A backward edge ``a -> b`` searches forward from b among pairs
-    positioned up to a: reaching a means a cycle; otherwise the affected pairs are re-positioned.
-    """
-
-    def __init__(self, n: int) -> None:
-        self.pos = list(range(n))
-        self.succ: list[set[int]] = [set() for _ in range(n)]
-        self.pred: list[set[int]] = [set() for _ in range(n)]
-
-    def add(self, a: int, b: int) -> bool:
-        """Add a -> b unless it closes a cycle; returns whether it was added (or already present)."""
-        if a == b:
-            return False
-        if b in self.succ[a]:
-            return True
-        lower, upper = self.pos[b], self.pos[a]
-        if lower > upper:
-            self._link(a, b)
-            return True
-        forward = self._search(b, self.succ, lambda k: self.pos[k] <= upper, stop=a)
-        if forward is None:
-            return False
-        backward = self._search(a, self.pred, lambda k: self.pos[k] >= lower, stop=None) or []
-        # Re-position: the backward set goes before the forward set, in the positions they occupied.
-        slots = sorted(self.pos[k] for k in (*backward, *forward))
-        ordered = sorted(backward, key=self.pos.__getitem__) + sorted(forward, key=self.pos.__getitem__)
-        for k, slot in zip(ordered, slots, strict=True):
-            self.pos[k] = slot
-        self._link(a, b)
-        return True
-
-    def _link(self, a: int, b: int) -> None:
-        self.succ[a].add(b)
-        self.pred[b].add(a)
-
-    @staticmethod
-    def _search(start: int, adj: list[set[int]], inside: object, stop: int | None) -> list[int] | None:
-        """Nodes reachable from start within the bound; None if ``stop`` is among them."""
-        seen = {start}
-        stack = [start]
-        while stack:
-            k = stack.pop()
-            if stop is not None and stop in adj[k]:
-                return None
-            for nxt in adj[k]:
-                if nxt not in seen and inside(nxt):  # type: ignore[operator]
-                    seen.add(nxt)
-                    stack.append(nxt)
-        return list(seen)
+PairOrder = IncrementalOrder
+"""The pair-level online cycle check of Algorithm 4 (kept as a name; the structure lives in :mod:`pegboard.graphs`)."""
 
 
 def infer_cross_edges(
@@ -116,14 +70,17 @@ def infer_cross_edges(
 ) -> CrossInference:
     """Algorithm 4: add every F_i -> y (y in another pair) whose projection criterion holds.
 
-    Only terminal nodes provide, so a new edge ``F_i -> y`` (y in pair j) closes a cycle exactly when y
-    reaches F_j inside pair j and pair j already reaches pair i; that is checked on the pair-level graph
-    with :class:`PairOrder`, so the inference stays near-linear in the number of edges it adds.
+    Candidates are added scarcest token first (see the module docstring). Only terminal nodes provide, so a
+    new edge ``F_i -> y`` (y in pair j) closes a cycle exactly when y reaches F_j inside pair j and pair j
+    already reaches pair i; that is checked on the pair-level graph with :class:`~pegboard.graphs.IncrementalOrder`,
+    so the inference stays near-linear in the number of edges it adds.
     """
     result = CrossInference()
     pair_index = {p: k for k, p in enumerate(graph.pair_order)}
-    order = PairOrder(len(graph.pair_order))
-    reaches_terminal: dict[str, set[str]] = {p: _ancestors(graph, graph.terminal[p]) for p in graph.pair_order}
+    order = IncrementalOrder(len(graph.pair_order))
+    reaches_terminal: dict[str, set[str]] = {
+        p: graph.internal_ancestors(graph.terminal[p]) | {graph.terminal[p]} for p in graph.pair_order
+    }
     # Atoms as their string forms: str hashes are cached, which makes the quadratic worst case (every pair
     # projecting gripper_free onto every other) several times faster than hashing Token tuples.
     by_atom: dict[str, list[str]] = {}
@@ -135,28 +92,40 @@ def infer_cross_edges(
         pre[g] = tuple(str(t) for t in node.pre)
         for atom in pre[g]:
             by_atom.setdefault(atom, []).append(g)
+    candidates: list[tuple[str, str, tuple[str, ...]]] = []
+    offers: dict[tuple[str, str], int] = {}
     for pair in graph.pair_order:
         provider = graph.terminal[pair]
-        i = pair_index[pair]
         delta = {str(a): v for a, v in deltas[pair]}
-        candidates: dict[str, None] = {}
+        targets: dict[str, None] = {}
         for atom in sorted(delta):
             for g in by_atom.get(atom, ()):
                 if graph.nodes[g].pair_id != pair:
-                    candidates[g] = None
-        for y in graph.ordered(candidates):
-            node = graph.nodes[y]
+                    targets[g] = None
+        for y in graph.ordered(targets):
             # The projection criterion (see provides()), inlined over y's few preconditions.
             gap = missing[y]
-            if not all(delta[a] and a in gap for a in pre[y] if a in delta):
+            carried = tuple(a for a in pre[y] if a in delta)
+            if not all(delta[a] and a in gap for a in carried):
                 continue
-            j = pair_index[node.pair_id]
-            if y in reaches_terminal[node.pair_id]:
-                if not order.add(i, j) and resolve_mutual:
-                    result.rejected.append((provider, y))
-                    continue
-            graph.add_edge(provider, y)
-            result.edges.append((provider, y))
+            candidates.append((provider, y, carried))
+            for a in carried:
+                offers[(y, a)] = offers.get((y, a), 0) + 1
+    # Scarcest first: the number of pairs that could give y the scarcest token this edge carries.
+    scarcity = [min(offers[(y, a)] for a in carried) for _, y, carried in candidates]
+    ranked = sorted(range(len(candidates)), key=lambda k: (scarcity[k], k))
+    for k in ranked:
+        provider, y, _ = candidates[k]
+        node = graph.nodes[y]
+        if y in reaches_terminal[node.pair_id]:
+            i, j = pair_index[graph.nodes[provider].pair_id], pair_index[node.pair_id]
+            if not order.add(i, j) and resolve_mutual:
+                result.rejected.append((provider, y))
+                continue
+        graph.add_edge(provider, y)
+        result.edges.append((provider, y))
+    result.edges = graph.ordered_edges(result.edges)
+    result.rejected = graph.ordered_edges(result.rejected)
     return result
 
 
@@ -189,7 +158,7 @@ def provider_effects(graph: GlobalGraph, u: str, deltas: dict[str, frozenset[Lit
 
 def _internal_ancestors(graph: GlobalGraph, v: str) -> list[str]:
     """Every node of v's pair that reaches v through internal edges (v excluded), in rank order."""
-    return graph.ordered(_ancestors(graph, v) - {v})
+    return graph.ordered(graph.internal_ancestors(v))
 
 
 def prune_redundancy(graph: GlobalGraph, deltas: dict[str, frozenset[Literal]]) -> Pruning:
@@ -199,9 +168,12 @@ def prune_redundancy(graph: GlobalGraph, deltas: dict[str, frozenset[Literal]]) 
     its pair's net change, see :func:`provider_effects`) and ``E_int(v)`` the union over v's internal
     predecessors, read transitively (every internal ancestor: a supportive step's contribution usually
     reaches v through the pair's later steps, e.g. ``remove(hole) -> pick(peg) -> insert(peg, hole)``).
-    An internal ancestor u with non-empty ``Eff(u)`` inside ``I(v) = E_ext(v) & E_int(v)`` loses its
-    internal edges toward v, except an edge into an intermediate node that itself consumes u's effects
-    without being covered; bypass edges from u's internal predecessors keep local reachability.
+    An internal ancestor u with non-empty (effective) ``Eff(u)`` inside ``I(v) = E_ext(v) & E_int(v)`` loses its
+    internal edges toward v; bypass edges from u's internal predecessors keep local reachability.
+
+    A step is never made redundant for v while another step of its pair that v does not precede still
+    needs what it makes true and has no external predecessor of its own providing it: u keeps all its edges
+    then (v's providers run before v, not before that step).
 
     A non-terminal node left with no successor at all contributed nothing but covered effects, so it is
     removed from the plan (this is where TOPO's step reduction comes from).
@@ -220,21 +192,23 @@ def prune_redundancy(graph: GlobalGraph, deltas: dict[str, frozenset[Literal]]) 
             continue
         e_ext = ext_effects(v)
         ancestors = _internal_ancestors(graph, v)
-        e_int: set[Literal] = set()
-        for u in ancestors:
-            e_int |= graph.nodes[u].eff
-        covered = e_ext & e_int
         toward_v = set(ancestors) | {v}
         for u in ancestors:
             eff = graph.nodes[u].eff
-            if not eff or not eff <= covered:
+            if not eff or not eff <= e_ext:
                 continue
             made_true = {atom for atom, value in eff if value}
+            # Consumers of u's effects that v's providers do not precede: u's steps strictly between u and v,
+            # and u's descendants that v does not reach.
+            later = graphs.descendants(graph.internal, u)
+            after_v = graphs.descendants(graph.internal, v) | {v}
+            if any(
+                graph.nodes[w].pre & made_true and not eff <= ext_effects(w)
+                for w in later - after_v
+            ):
+                continue
             for w in graph.internal_succs(u):
                 if w not in toward_v:
-                    continue
-                consumes = bool(graph.nodes[w].pre & made_true)
-                if w != v and consumes and not eff <= ext_effects(w):
                     continue
                 graph.remove_edge(u, w)
                 result.removed_edges.append((u, w))
@@ -250,43 +224,105 @@ def prune_redundancy(graph: GlobalGraph, deltas: dict[str, frozenset[Literal]]) 
     return result
 
 
-def protect_initial_links(graph: GlobalGraph, deltas: dict[str, frozenset[Literal]], s0: State) -> CrossInference:
-    """Extension beyond the paper: order a consumer of an initial-state token before another pair's step that
-    falsifies that token for good (causal-link threat resolution by promotion).
+class _Order:
+    """The graph's order as the staged sort will see it: gripper blocks contracted to one node each.
 
-    Algorithm 4 only adds edges *from* providers; it cannot see that pair i destroys something pair j takes
-    from ``S0_init`` (e.g. pair j aligns a hole while still holding the part pair i releases first). For every
-    surviving node y and atom a in ``Pre(y) & S0_init`` that no internal ancestor of y falsifies, and every
-    node x of another pair that falsifies a while its pair's net change ``Delta(F_i)`` keeps a false, the edge
-    ``y -> x`` is added unless it would close a cycle (then it is recorded as rejected). Runs after pruning,
-    so steps that pruning found redundant no longer threaten anything.
+    Ordering questions are answered on the block quotient, so an edge added here can never force another
+    pair's step into the middle of a gripper block (that would close a cycle in the quotient).
+    """
+
+    def __init__(self, graph: GlobalGraph) -> None:
+        self.graph = graph
+        self.block = gripper_blocks(graph)
+        self.quotient = graphs.quotient(graph.dag, self.block.__getitem__)
+
+    def before(self, a: str, b: str) -> bool:
+        """Whether a is (already) ordered before b."""
+        ba, bb = self.block[a], self.block[b]
+        if ba == bb:
+            return graphs.has_path(self.graph.dag, a, b)
+        return graphs.has_path(self.quotient, ba, bb)
+
+    def try_add(self, u: str, v: str) -> bool:
+        """Add u -> v unless it would close a cycle (in the graph or in the block quotient)."""
+        bu, bv = self.block[u], self.block[v]
+        if u == v or graphs.has_path(self.graph.dag, v, u):
+            return False
+        if bu != bv:
+            if graphs.would_close_cycle(self.quotient, bu, bv):
+                return False
+            self.quotient.add_edge(bu, bv)
+        self.graph.add_edge(u, v)
+        return True
+
+
+def _supporter(
+    graph: GlobalGraph, y: str, atom: Token, s0: State, deltas: dict[str, frozenset[Literal]]
+) -> tuple[str | None, bool]:
+    """Who makes ``atom`` true for y: (the pair's latest earlier producer | an external provider | None for
+    S0_init, whether a supporter was found)."""
+    ancestors = _internal_ancestors(graph, y)
+    own = [u for u in ancestors if (atom, True) in graph.nodes[u].eff]
+    if own:
+        return own[-1], True
+    if atom in s0 and not any((atom, False) in graph.nodes[u].eff for u in ancestors):
+        return None, True
+    for u in graph.external_preds(y):
+        if (atom, True) in provider_effects(graph, u, deltas):
+            return u, True
+    return None, False
+
+
+def protect_causal_links(graph: GlobalGraph, deltas: dict[str, frozenset[Literal]], s0: State) -> CrossInference:
+    """Extension beyond the paper: causal-link threat resolution over the pruned graph.
+
+    For every surviving step y and every non-gripper atom in ``Pre(y)``, the supporter is found (see
+    :func:`_supporter`). A step x of another pair that may falsify the atom (``x.deletes``) and whose pair does
+    not make it true again afterwards is a threat unless it is already ordered before the supporter or after
+    y. It is then ordered before a supporting step (demotion: e.g. a blocker is moved before the pair that
+    picks it looks at it) or, failing that, after y (promotion: a token y takes from ``S0_init`` can only be
+    protected this way). Links from ``S0_init`` are resolved first, since they have one option only. An edge
+    that would close a cycle, with gripper blocks contracted, is not added; the threat is recorded as
+    rejected. Runs after pruning, so steps that pruning found redundant no longer threaten anything.
     """
     result = CrossInference()
     destroyers: dict[Token, list[str]] = {}
     for g in graph.ordered(graph.nodes):
         node = graph.nodes[g]
-        permanent = deltas[node.pair_id]
-        for atom, value in node.eff:
-            if not value and atom in s0 and (atom, False) in permanent:
-                destroyers.setdefault(atom, []).append(g)
+        for atom in node.deletes:
+            if atom == _GRIPPER_FREE:
+                continue
+            later = graphs.descendants(graph.internal, g)
+            if any((atom, True) in graph.nodes[w].eff for w in later):
+                continue  # its own pair restores it: a temporary change, not a threat to others
+            destroyers.setdefault(atom, []).append(g)
     if not destroyers:
         return result
+    order = _Order(graph)
+    links: list[tuple[int, tuple[int, int], str, Token, str | None]] = []
     for y in graph.ordered(graph.nodes):
         node = graph.nodes[y]
-        relied = [a for a in sorted(node.pre) if a in s0 and a in destroyers]
-        if not relied:
-            continue
-        own_deletes = {atom for u in _internal_ancestors(graph, y) for atom, value in graph.nodes[u].eff if not value}
-        for atom in relied:
-            if atom in own_deletes:
+        for atom in sorted(node.pre):
+            if atom not in destroyers:
                 continue
-            for x in destroyers[atom]:
-                if graph.nodes[x].pair_id == node.pair_id or x in graph.succ[y]:
-                    continue
-                if graph.reachable(x, y):
-                    result.rejected.append((y, x))
-                    continue
-                graph.add_edge(y, x)
+            producer, found = _supporter(graph, y, atom, s0, deltas)
+            if found:
+                links.append((0 if producer is None else 1, node.rank, y, atom, producer))
+    for _, _, y, atom, producer in sorted(links, key=lambda link: (link[0], link[1], str(link[3]))):
+        pair = graph.nodes[y].pair_id
+        for x in destroyers[atom]:
+            if x == y or x == producer or graph.nodes[x].pair_id == pair:
+                continue
+            if order.before(y, x) or (producer is not None and order.before(x, producer)):
+                continue
+            if producer is not None and order.try_add(x, producer):
+                result.edges.append((x, producer))
+            elif order.try_add(y, x):
                 result.edges.append((y, x))
+            else:
+                result.rejected.append((y, x))
     return result
 
+
+protect_initial_links = protect_causal_links
+"""The earlier name (links from ``S0_init`` only); the causal-link protection covers them first."""

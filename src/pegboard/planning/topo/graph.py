@@ -6,6 +6,15 @@ pair's own plan from ``S0_init``: roles such as pick's support ``s`` or align's 
 state, and a pair's own earlier steps are the only state it can assume. Effects are *signed literals*
 (``(token, True)`` for an add, ``(token, False)`` for a delete), so the effect algebra of Algorithms 4 and 5 can
 tell "makes clear(h) true" from "makes clear(h) false".
+
+A node's ``eff`` is its *effective* change in that pair-local state: an add of an atom already true or a delete
+of one already false is a no-op there and is left out, as Delta(F_i) leaves out the pair's no-ops (a release of
+a held part that was never localized does not "delete" ``localized``). ``deletes`` keeps every atom the action
+may make false whatever the state, because another pair may have made it true in the global order; threat
+analysis reads ``deletes``, the effect algebra of Algorithms 4 and 5 reads ``eff``.
+
+Adjacency is a :class:`networkx.DiGraph` (plus the internal-edge subgraph, kept in step); reachability and
+ancestors are :mod:`pegboard.graphs` queries on it.
 """
 
 from __future__ import annotations
@@ -14,6 +23,9 @@ import logging
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
+import networkx as nx
+
+from pegboard import graphs
 from pegboard.model import ActionName, LocalPlan, PartKind, PlanStep
 from pegboard.world.actions import GroundingError, ground
 from pegboard.world.tokens import State, Token
@@ -40,7 +52,7 @@ class TopoCycleError(TopoError):
 
     def __init__(self, cycle: Sequence[str]) -> None:
         self.cycle = list(cycle)
-        super().__init__(f"global graph has a cycle: {' -> '.join(self.cycle)}")
+        super().__init__(f"global graph has a cycle: {graphs.cycle_text(self.cycle)}")
 
 
 def gid(pair_id: str, node_id: str) -> str:
@@ -59,6 +71,8 @@ class Node:
     step: PlanStep
     pre: frozenset[Token]
     eff: frozenset[Literal]
+    deletes: frozenset[Token] = frozenset()
+    """Every atom the action may make false (its ground delete list), no-op or not in the pair's own state."""
 
     @property
     def rank(self) -> tuple[int, int]:
@@ -70,8 +84,9 @@ class Node:
 class GlobalGraph:
     """G = (V, E) over global ids. Internal edges join nodes of one pair; cross edges join different pairs.
 
-    Adjacency is kept in insertion-ordered dicts (used as ordered sets) so every run is deterministic
-    regardless of string hash randomisation.
+    The edges live in a networkx DiGraph whose nodes are inserted in rank order and whose adjacency dicts
+    keep insertion order, so every run is deterministic regardless of string hash randomisation. The
+    internal edges are mirrored in a second DiGraph so per-pair ancestor queries never walk cross edges.
     """
 
     nodes: dict[str, Node]
@@ -79,32 +94,43 @@ class GlobalGraph:
     pair_nodes: dict[str, list[str]]
     terminal: dict[str, str]
     ungrounded: list[str] = field(default_factory=list)
-    succ: dict[str, dict[str, None]] = field(default_factory=dict)
-    pred: dict[str, dict[str, None]] = field(default_factory=dict)
+    dag: nx.DiGraph = field(default_factory=nx.DiGraph)
+    internal: nx.DiGraph = field(default_factory=nx.DiGraph)
 
     def __post_init__(self) -> None:
         self._rank: dict[str, tuple[int, int]] = {g: n.rank for g, n in self.nodes.items()}
-        for g in self.nodes:
-            self.succ.setdefault(g, {})
-            self.pred.setdefault(g, {})
+        ordered = self.ordered(self.nodes)
+        self.dag.add_nodes_from(ordered)
+        self.internal.add_nodes_from(ordered)
+
+    @property
+    def succ(self) -> nx.classes.coreviews.AdjacencyView:
+        """Successor view: ``succ[u]`` iterates u's successors in insertion order."""
+        return self.dag.succ
+
+    @property
+    def pred(self) -> nx.classes.coreviews.AdjacencyView:
+        """Predecessor view: ``pred[v]`` iterates v's predecessors in insertion order."""
+        return self.dag.pred
 
     def add_edge(self, u: str, v: str) -> None:
         """Add u -> v (idempotent)."""
-        self.succ[u][v] = None
-        self.pred[v][u] = None
+        self.dag.add_edge(u, v)
+        if not self.is_cross(u, v):
+            self.internal.add_edge(u, v)
 
     def remove_edge(self, u: str, v: str) -> None:
         """Remove u -> v if present."""
-        self.succ[u].pop(v, None)
-        self.pred[v].pop(u, None)
+        if self.dag.has_edge(u, v):
+            self.dag.remove_edge(u, v)
+        if self.internal.has_edge(u, v):
+            self.internal.remove_edge(u, v)
 
     def remove_node(self, g: str) -> None:
         """Remove a node and its incident edges."""
-        for v in list(self.succ[g]):
-            self.remove_edge(g, v)
-        for u in list(self.pred[g]):
-            self.remove_edge(u, g)
-        del self.succ[g], self.pred[g], self.nodes[g]
+        self.dag.remove_node(g)
+        self.internal.remove_node(g)
+        del self.nodes[g]
         pair = g.split(GID_SEPARATOR, 1)[0]
         self.pair_nodes[pair] = [x for x in self.pair_nodes[pair] if x != g]
 
@@ -114,8 +140,7 @@ class GlobalGraph:
 
     def edges(self) -> list[tuple[str, str]]:
         """All edges, ordered by the rank of their source then target."""
-        out = [(u, v) for u in self.ordered(self.nodes) for v in self.ordered(self.succ[u])]
-        return out
+        return [(u, v) for u in self.ordered(self.nodes) for v in self.ordered(self.dag.succ[u])]
 
     def cross_edges(self) -> list[tuple[str, str]]:
         """Edges between different pairs."""
@@ -123,15 +148,24 @@ class GlobalGraph:
 
     def internal_preds(self, v: str) -> list[str]:
         """Predecessors of v in the same pair, in rank order."""
-        return [u for u in self.ordered(self.pred[v]) if not self.is_cross(u, v)]
+        return self.ordered(self.internal.pred[v])
 
     def external_preds(self, v: str) -> list[str]:
         """Predecessors of v in other pairs, in rank order."""
-        return [u for u in self.ordered(self.pred[v]) if self.is_cross(u, v)]
+        return [u for u in self.ordered(self.dag.pred[v]) if self.is_cross(u, v)]
 
     def internal_succs(self, u: str) -> list[str]:
         """Successors of u in the same pair, in rank order."""
-        return [v for v in self.ordered(self.succ[u]) if not self.is_cross(u, v)]
+        return self.ordered(self.internal.succ[u])
+
+    def internal_ancestors(self, v: str) -> set[str]:
+        """Nodes of v's pair that reach v through internal edges (v excluded)."""
+        return graphs.ancestors(self.internal, v)
+
+    def ordered_edges(self, edges: Iterable[tuple[str, str]]) -> list[tuple[str, str]]:
+        """Sort edges by the rank of their source, then their target."""
+        rank = self._rank
+        return sorted(edges, key=lambda e: (rank[e[0]], rank[e[1]]))
 
     def ordered(self, gids: Iterable[str]) -> list[str]:
         """Sort global ids by node rank."""
@@ -139,21 +173,8 @@ class GlobalGraph:
         return sorted(gids, key=rank.__getitem__)
 
     def reachable(self, src: str, dst: str, *, internal: bool = False) -> bool:
-        """Whether dst is reachable from src (iterative DFS); ``internal`` keeps to edges inside src's pair."""
-        if src == dst:
-            return True
-        pair = self.nodes[src].pair_id
-        stack, seen = [src], {src}
-        while stack:
-            for nxt in self.succ[stack.pop()]:
-                if internal and self.nodes[nxt].pair_id != pair:
-                    continue
-                if nxt == dst:
-                    return True
-                if nxt not in seen:
-                    seen.add(nxt)
-                    stack.append(nxt)
-        return False
+        """Whether dst is reachable from src; ``internal`` keeps to edges inside src's pair."""
+        return graphs.has_path(self.internal if internal else self.dag, src, dst)
 
 
 def terminal_node(steps: Sequence[PlanStep], male: str | None = None) -> PlanStep:
@@ -258,7 +279,8 @@ def build_global_graph(
                 local_index=l_index,
                 step=step,
                 pre=action.pre,
-                eff=signed_effects(action.add, action.delete),
+                eff=signed_effects(action.add - state, action.delete & state),
+                deletes=action.delete,
             )
             ids.append(g)
             state = action.apply(state)
@@ -282,25 +304,65 @@ def unmet(node: Node, s0: State) -> frozenset[Token]:
 
 def find_cycle(graph: GlobalGraph) -> list[str] | None:
     """A directed cycle as a gid path (first node repeated last), or None for a DAG."""
-    colour = dict.fromkeys(graph.nodes, 0)
-    for root in graph.ordered(graph.nodes):
-        if colour[root]:
-            continue
-        stack: list[tuple[str, list[str]]] = [(root, graph.ordered(graph.succ[root]))]
-        path = [root]
-        colour[root] = 1
-        while stack:
-            node, rest = stack[-1]
-            if rest:
-                nxt = rest.pop(0)
-                if colour[nxt] == 1:
-                    return path[path.index(nxt):] + [nxt]
-                if colour[nxt] == 0:
-                    colour[nxt] = 1
-                    path.append(nxt)
-                    stack.append((nxt, graph.ordered(graph.succ[nxt])))
-            else:
-                colour[node] = 2
-                path.pop()
-                stack.pop()
-    return None
+    return graphs.find_cycle(graph.dag)
+
+
+def is_gripper_atom(atom: Token) -> bool:
+    """``gripper_free`` and ``holding(x)``: the gripper's state, a single resource that every pick, insert,
+    release, remove and align uses."""
+    return atom.key in ("gripper_free", "holding")
+
+
+def uses_gripper(node: Node) -> bool:
+    """Whether the step needs or changes the gripper (needs gripper_free / holding, or sets either)."""
+    return any(is_gripper_atom(a) for a in node.pre) or any(is_gripper_atom(a) for a, _ in node.eff)
+
+
+def gripper_blocks(graph: GlobalGraph) -> dict[str, tuple[str, ...]]:
+    """Each pair's gripper-holding segments, as atomic blocks: gid -> the block's members in rank order.
+
+    A segment opens at a step that makes ``holding(x)`` true (a pick), or, when the pair starts with the
+    gripper held, at its first step that needs ``holding``; it closes at the first later step that frees the
+    gripper (an insert or release). Between the two the pair holds the gripper, so no other pair's gripper
+    step may run there: the block is every node of the pair on an internal path from the opening to the
+    closing step, and the staged sort never splits it. Nodes outside every block map to a singleton.
+    """
+    blocks: dict[str, tuple[str, ...]] = {g: (g,) for g in graph.nodes}
+    for pair in graph.pair_order:
+        opening: str | None = None
+        previous: str | None = None
+        for g in graph.ordered(graph.pair_nodes[pair]):
+            node = graph.nodes[g]
+            frees = any(value and atom.key == "gripper_free" for atom, value in node.eff)
+            grabs = any(value and atom.key == "holding" for atom, value in node.eff)
+            if opening is not None and grabs and previous is not None:
+                # A grab while a segment is open: the step that freed the gripper was pruned (another pair's
+                # step frees it, e.g. inserts the part held from the start), so the open segment ends here.
+                _close(graph, blocks, opening, previous)
+                opening = None
+            if opening is None and (grabs or (not frees and any(a.key == "holding" for a in node.pre))):
+                opening = g
+            if opening is not None and frees:
+                _close(graph, blocks, opening, g)
+                opening = None
+            previous = g
+        if opening is not None:
+            _close(graph, blocks, opening, None)
+    return blocks
+
+
+def _close(graph: GlobalGraph, blocks: dict[str, tuple[str, ...]], opening: str, closing: str | None) -> None:
+    """Record the block from ``opening`` to ``closing`` (to the pair's end when None)."""
+    after = graph_descendants = graphs.descendants(graph.internal, opening)
+    if closing is not None:
+        after = (graph_descendants & graphs.ancestors(graph.internal, closing)) | {closing}
+    members = tuple(graph.ordered({opening} | after))
+    if len(members) < 2:
+        return
+    # Overlapping segments (an odd local plan that picks twice before freeing) fuse into one block.
+    fused = set(members)
+    for g in members:
+        fused |= set(blocks[g])
+    block = tuple(graph.ordered(fused))
+    for g in block:
+        blocks[g] = block

@@ -12,7 +12,7 @@ from pegboard.planning.topo.dependencies import (
     Pruning,
     add_sequential_constraints,
     infer_cross_edges,
-    protect_initial_links,
+    protect_causal_links,
     prune_redundancy,
 )
 from pegboard.planning.topo.graph import build_global_graph
@@ -36,11 +36,13 @@ class TopoConfig:
     staged: bool = True
     """Algorithm 6 (staged sort). Off = ``w.o. stage``: a single-stage FIFO Kahn sort."""
     protect_initial: bool = True
-    """Extension beyond the paper (see ``protect_initial_links``): order a step that uses an initial-state
-    token before another pair's step that destroys it. Off = the paper's Algorithms 4-6 only. It is part of
+    """Extension beyond the paper (see ``protect_causal_links``): order another pair's step that may destroy
+    a token a step relies on (from its own pair, from S0_init or from a provider) before that token's
+    supporter or after the step. Off = the paper's Algorithms 4-6 only. It is part of
     cross-pair inference, so ``cross=False`` turns it off too."""
     resolve_mutual: bool = True
-    """Reject, in input pair order, cross edges that would close a cycle (see dependencies.py)."""
+    """Reject cross edges that would close a cycle, those carrying the most widely provided tokens first
+    (see dependencies.py)."""
     planner: str = PLANNER_NAME
     """Name written into the GlobalPlan."""
     strict: bool = False
@@ -112,7 +114,7 @@ def merge(
         cross.sequential = add_sequential_constraints(graph)
     pruning = prune_redundancy(graph, deltas) if cfg.prune else Pruning()
     protecting = cfg.cross and cfg.protect_initial
-    protection = protect_initial_links(graph, deltas, s0) if protecting else CrossInference()
+    protection = protect_causal_links(graph, deltas, s0) if protecting else CrossInference()
     order = staged_sort(graph, s0) if cfg.staged else plain_sort(graph, s0)
     steps = [GlobalStep(gid=g, pair_id=graph.nodes[g].pair_id, step=graph.nodes[g].step) for g in order]
     LOG.debug(

@@ -1,9 +1,15 @@
 """Staged topological sorting (Algorithm 6) and safeguard (ii): per-component sorting joined by gripper cost.
 
-Chain decomposition. Within each pair, nodes touching a cross-pair edge are cut out as singletons ("external
-contacts"); the rest of the pair's internal subgraph is split into maximal chains ``u1 -> ... -> uk`` where
-each link ``u -> v`` is u's only internal successor and v's only internal predecessor. Contracting such a
-chain can never create a cycle, and every chain is expanded back in its internal order.
+Gripper blocks. A pair's pick -> ... -> insert (or -> release) segment holds the gripper, so no other pair's
+gripper step may run inside it; each such segment (:func:`~pegboard.planning.topo.graph.gripper_blocks`) is
+one unit that the decomposition never splits, even when a cross-pair edge points into its middle (the edge
+then orders its source before the whole block).
+
+Chain decomposition. Within each pair, units touching a cross-pair edge are cut out on their own ("external
+contacts": a singleton, or a whole gripper block); the rest of the pair's internal subgraph is split into
+maximal chains ``u1 -> ... -> uk`` where each link ``u -> v`` is u's only internal successor unit and v's only
+internal predecessor unit. Contracting such a chain can never create a cycle, and every chain is expanded
+back in its internal order.
 
 Coarse order. ``TopoSort(G_coarse)`` is a depth-first post-order grown from each pair's last super-node in
 input order, visiting a super-node's predecessors from *other* pairs before its own pair's: a pair's chain is
@@ -13,15 +19,21 @@ the hub gear it sits on was picked and mounted, not before). Any DFS post-order 
 topological order, so every edge of G is respected.
 
 ``w.o. stage`` replaces all of this with a conventional single-stage sort: Kahn's algorithm with a FIFO
-ready queue over the fine graph (the textbook order, which interleaves pairs breadth-first).
+ready queue over the fine graph (the textbook order, which interleaves pairs breadth-first, generation by
+generation); it keeps no gripper block, which is part of what the ablation measures.
+
+Components, the cycle check, the post-order and the Kahn generations are :mod:`pegboard.graphs` /
+networkx queries.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
-from pegboard.planning.topo.graph import GlobalGraph, TopoCycleError, find_cycle
+import networkx as nx
+
+from pegboard import graphs
+from pegboard.planning.topo.graph import GlobalGraph, TopoCycleError, find_cycle, gripper_blocks
 from pegboard.world.tokens import State, Token, tok
 
 GRIPPER_SWITCH_COST = 1
@@ -39,106 +51,68 @@ class Chain:
 
 
 def decompose_chains(graph: GlobalGraph) -> list[Chain]:
-    """Cut external contacts and split each pair's remaining internal subgraph into atomic chains."""
+    """Cut external contacts and split each pair's remaining internal subgraph into atomic chains of units
+    (gripper blocks stay whole)."""
     contacts = {g for u, v in graph.cross_edges() for g in (u, v)}
+    block = gripper_blocks(graph)
+    units = graphs.quotient(graph.internal, block.__getitem__)
+    contact_units = {block[g] for g in contacts}
     chains: list[Chain] = []
-    assigned: set[str] = set()
+    assigned: set[tuple[str, ...]] = set()
 
-    def link(u: str) -> str | None:
-        """u's chain successor, if u -> v is an unbranched internal link between non-contact nodes."""
-        if u in contacts:
+    def link(u: tuple[str, ...]) -> tuple[str, ...] | None:
+        """u's chain successor, if u -> v is an unbranched internal link between non-contact units."""
+        if u in contact_units:
             return None
-        nxt = graph.internal_succs(u)
+        nxt = list(units.succ[u])
         if len(nxt) != 1:
             return None
         v = nxt[0]
-        if v in contacts or len(graph.internal_preds(v)) != 1:
+        if v in contact_units or len(units.pred[v]) != 1:
             return None
         return v
 
     for pair in graph.pair_order:
-        members = graph.pair_nodes[pair]
+        members = list(dict.fromkeys(block[g] for g in graph.ordered(graph.pair_nodes[pair])))
         linked_from = {v: u for u in members if (v := link(u)) is not None}
-        for g in members:
-            if g in assigned or g in linked_from:
+        for unit in members:
+            if unit in assigned or unit in linked_from:
                 continue
-            chain = [g]
+            chain = [unit]
             while (v := link(chain[-1])) is not None:
                 chain.append(v)
             assigned.update(chain)
-            chains.append(Chain(len(chains), graph.nodes[g].pair_index, tuple(chain)))
+            gids = tuple(g for u in chain for g in u)
+            chains.append(Chain(len(chains), graph.nodes[gids[0]].pair_index, gids))
     return chains
 
 
-def _components(nodes: list[int], edges: dict[int, set[int]]) -> list[list[int]]:
-    """Weakly connected components (union-find), each in node order, ordered by their first node."""
-    parent = {n: n for n in nodes}
-
-    def find(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for u, vs in edges.items():
-        for v in vs:
-            ru, rv = find(u), find(v)
-            if ru != rv:
-                parent[max(ru, rv)] = min(ru, rv)
-    groups: dict[int, list[int]] = {}
-    for n in nodes:
-        groups.setdefault(find(n), []).append(n)
-    return sorted(groups.values(), key=lambda c: c[0])
-
-
-def _coarse(graph: GlobalGraph, chains: list[Chain]) -> tuple[dict[int, set[int]], dict[int, set[int]]]:
+def _coarse(graph: GlobalGraph, chains: list[Chain]) -> nx.DiGraph:
+    """The chain graph: one node per chain (by index), an edge wherever a fine edge crosses chains."""
     owner = {g: c.index for c in chains for g in c.members}
-    succ: dict[int, set[int]] = {c.index: set() for c in chains}
-    pred: dict[int, set[int]] = {c.index: set() for c in chains}
-    for u, v in graph.edges():
-        a, b = owner[u], owner[v]
-        if a != b:
-            succ[a].add(b)
-            pred[b].add(a)
-    return succ, pred
+    return graphs.quotient(graph.dag, owner.__getitem__)
 
 
-def _dfs_order(component: list[int], chains: list[Chain], pred: dict[int, set[int]]) -> list[int]:
-    """Post-order DFS over predecessors from each pair's last super-node, other pairs' predecessors first."""
-    in_comp = set(component)
+def _dfs_order(component: list[int], chains: list[Chain], coarse: nx.DiGraph) -> list[int]:
+    """Post-order DFS over predecessors from each pair's last super-node, other pairs' predecessors first.
+
+    The search graph points from each chain to its predecessors, listed in the preferred visiting order
+    (other pairs first, then by pair and index), and its roots are inserted in seed order, so networkx's
+    depth-first post-order visits exactly in that order.
+    """
     pair_of = {c.index: c.pair_index for c in chains}
-    seeds = sorted(component, key=lambda c: (pair_of[c], -c))
     # One seed per pair (its last chain) first, then every chain, so nothing is missed.
     last_per_pair: dict[int, int] = {}
-    for c in seeds:
+    for c in sorted(component, key=lambda c: (pair_of[c], -c)):
         last_per_pair.setdefault(pair_of[c], c)
-    order_seeds = list(last_per_pair.values()) + sorted(component)
-    emitted: set[int] = set()
-    out: list[int] = []
-    for seed in order_seeds:
-        if seed in emitted:
-            continue
-        stack: list[tuple[int, list[int]]] = []
-        visiting = {seed}
-
-        def children(c: int) -> list[int]:
-            preds = [p for p in pred[c] if p in in_comp and p not in emitted]
-            return sorted(preds, key=lambda p: (pair_of[p] == pair_of[c], pair_of[p], p))
-
-        stack.append((seed, children(seed)))
-        while stack:
-            c, rest = stack[-1]
-            while rest and (rest[0] in emitted or rest[0] in visiting):
-                rest.pop(0)
-            if rest:
-                nxt = rest.pop(0)
-                visiting.add(nxt)
-                stack.append((nxt, children(nxt)))
-            else:
-                stack.pop()
-                emitted.add(c)
-                out.append(c)
-    return out
+    seeds = list(dict.fromkeys([*last_per_pair.values(), *sorted(component)]))
+    search = nx.DiGraph()
+    search.add_nodes_from(seeds)
+    in_comp = set(component)
+    for c in seeds:
+        preds = [p for p in coarse.pred[c] if p in in_comp]
+        search.add_edges_from((c, p) for p in sorted(preds, key=lambda p: (pair_of[p] == pair_of[c], pair_of[p], p)))
+    return list(nx.dfs_postorder_nodes(search))
 
 
 def _gripper_need(graph: GlobalGraph, seq: list[str]) -> Token | None:
@@ -177,42 +151,37 @@ def concatenate_by_gripper_cost(graph: GlobalGraph, parts: list[list[str]], s0: 
     return out
 
 
-def staged_sort(graph: GlobalGraph, s0: State) -> list[str]:
-    """Algorithm 6 with safeguard (ii). Raises :class:`TopoCycleError` naming a cycle."""
+def _check_acyclic(graph: GlobalGraph, coarse: nx.DiGraph | None = None, chains: list[Chain] | None = None) -> None:
+    """Raise :class:`TopoCycleError` naming a cycle of the fine graph, or of the chain graph (as the chains'
+    first members) when only contracting the gripper blocks closes one."""
     cycle = find_cycle(graph)
     if cycle is not None:
         raise TopoCycleError(cycle)
+    if coarse is not None and chains is not None:
+        coarse_cycle = graphs.find_cycle(coarse)
+        if coarse_cycle is not None:
+            raise TopoCycleError([chains[c].members[0] for c in coarse_cycle])
+
+
+def staged_sort(graph: GlobalGraph, s0: State) -> list[str]:
+    """Algorithm 6 with safeguard (ii). Raises :class:`TopoCycleError` naming a cycle."""
+    _check_acyclic(graph)
     chains = decompose_chains(graph)
-    succ, pred = _coarse(graph, chains)
-    comps = _components([c.index for c in chains], succ)
+    coarse = _coarse(graph, chains)
+    _check_acyclic(graph, coarse, chains)
     parts: list[list[str]] = []
-    for comp in comps:
-        order = _dfs_order(comp, chains, pred)
+    for comp in graphs.weak_components(coarse, key=int):
+        order = _dfs_order(comp, chains, coarse)
         parts.append([g for c in order for g in chains[c].members])
     return concatenate_by_gripper_cost(graph, parts, s0)
 
 
 def plain_sort(graph: GlobalGraph, s0: State) -> list[str]:
     """``w.o. stage``: single-stage Kahn sort with a FIFO ready queue per component, same concatenation."""
-    cycle = find_cycle(graph)
-    if cycle is not None:
-        raise TopoCycleError(cycle)
-    index = {g: k for k, g in enumerate(graph.ordered(graph.nodes))}
-    succ = {index[u]: {index[v] for v in graph.succ[u]} for u in graph.nodes}
-    comps = _components(sorted(index.values()), succ)
-    rev = {k: g for g, k in index.items()}
+    _check_acyclic(graph)
+    rank = {g: k for k, g in enumerate(graph.ordered(graph.nodes))}
     parts: list[list[str]] = []
-    for comp in comps:
-        members = set(comp)
-        indeg = {k: sum(1 for u in graph.pred[rev[k]] if index[u] in members) for k in comp}
-        ready = deque(k for k in comp if indeg[k] == 0)
-        seq: list[str] = []
-        while ready:
-            k = ready.popleft()
-            seq.append(rev[k])
-            for v in sorted(succ[k]):
-                indeg[v] -= 1
-                if indeg[v] == 0:
-                    ready.append(v)
-        parts.append(seq)
+    for comp in graphs.weak_components(graph.dag, key=rank.__getitem__):
+        sub = graph.dag.subgraph(comp)
+        parts.append([g for layer in nx.topological_generations(sub) for g in sorted(layer, key=rank.__getitem__)])
     return concatenate_by_gripper_cost(graph, parts, s0)
