@@ -23,7 +23,8 @@ CHAIN = LocalPlan(
         PlanStep(id="v4", action=ActionName.INSERT, target="peg_1", params={"into": "hole_1"}),
     ],
 )
-TARGETS = EditTargets(male="peg_1", female="hole_1", held="gear_9", blockers=(("hole_1", "peg_7"), ("peg_1", "peg_8")))
+TARGETS = EditTargets(male="peg_1", female="hole_1", held="gear_9", resting=(("hole_1", "peg_7"), ("peg_1", "peg_8")))
+FREE = EditTargets(male="peg_1", female="hole_1", held=None, resting=TARGETS.resting)
 CHAIN_EDGES = [("v1", "v2"), ("v2", "v3"), ("v3", "v4")]
 
 
@@ -35,11 +36,19 @@ def test_align_goes_before_the_hole_node() -> None:
 
 
 def test_remove_per_blocker_into_the_peg_node_and_independent() -> None:
-    nodes, edges, added = apply_edits(CHAIN, Flags(remove=True), TARGETS)
+    nodes, edges, added = apply_edits(CHAIN, Flags(remove=True), FREE)
     assert added == ["rem1", "rem2"]
     assert edges == [*CHAIN_EDGES, ("rem1", "v3"), ("rem2", "v3")]
-    assert [(n.target, n.params["blocker"]) for n in nodes[-2:]] == [("hole_1", "peg_7"), ("peg_1", "peg_8")]
+    # Breadth-first from the male, then the female.
+    assert [(n.target, n.params["blocker"]) for n in nodes[-2:]] == [("peg_1", "peg_8"), ("hole_1", "peg_7")]
     assert not any(u.startswith("rem") and v.startswith("rem") for u, v in edges)
+
+
+def test_removes_bring_the_release_they_need_even_without_the_release_flag() -> None:
+    # A remove needs a free gripper: with a perceived held distractor the removes are useless without it.
+    _, edges, added = apply_edits(CHAIN, Flags(remove=True), TARGETS)
+    assert added == ["rem1", "rem2", "rel1"]
+    assert {("rel1", "rem1"), ("rel1", "rem2"), ("rel1", "v1")} <= set(edges)
 
 
 def test_release_at_the_root_of_the_augmented_graph() -> None:

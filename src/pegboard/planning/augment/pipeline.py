@@ -3,23 +3,27 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
 
-from pegboard.model import Category, LocalPlan, Observation, PartKind
+from pegboard.model import SUPPORTIVE_ACTIONS, Category, LocalPlan, Observation, PartKind
 from pegboard.planning.augment.edits import (
     AugmentError,
     EditTargets,
     Flags,
     apply_edits,
     bind_parameters,
+    prune_redundant,
     sanitise_edges,
 )
 from pegboard.planning.augment.features import FeatureError, anchors, features, pair_view
 from pegboard.planning.augment.network import ACTIONS, JSTransModel
-from pegboard.world.perceived import perceived_part, perceived_state
+from pegboard.world.actions import ACTION_TABLE
+from pegboard.world.checker import simulate
+from pegboard.world.perceived import perceived_kinds, perceived_part, perceived_state
 from pegboard.world.state import SYMMETRY_DEG
 
 LOG = logging.getLogger(__name__)
@@ -52,14 +56,12 @@ def edit_targets(
     observation: Observation, male: str, female: str, held: str | None | _Lookup = LOOKUP
 ) -> EditTargets:
     """What the edits act on: the perceived held part (``held``, else read from the observation) and every
-    perceived blocker resting on the male or the female."""
+    perceived ``on(blocker, lower)`` relation (the edits follow the ones above the male and the female)."""
     if held is LOOKUP:
         held = held_part(observation)
     assert not isinstance(held, _Lookup)
-    blockers = tuple(
-        sorted((i.rests_on, i.id) for i in observation.instances if i.rests_on in (male, female))
-    )
-    return EditTargets(male=male, female=female, held=held, blockers=blockers)
+    resting = tuple(sorted((t.args[1], t.args[0]) for t in perceived_state(observation) if t.key == "on"))
+    return EditTargets(male=male, female=female, held=held, resting=resting)
 
 
 def suppress_align(observation: Observation, female: str) -> bool:
@@ -89,8 +91,15 @@ def decide(model: JSTransModel, observation: Observation, male: str, female: str
 
 
 def edit_plan(plan: LocalPlan, observation: Observation, flags: Flags, targets: EditTargets) -> LocalPlan:
-    """Table III edits, then edge sanitisation and parameter binding; records the added node ids."""
+    """Stale and duplicate supportive steps pruned, the composed Table III edits, pruned again, then edge
+    sanitisation and parameter binding; records the added node ids (and forgets dropped ones)."""
+    nodes, edges, dropped = prune_redundant(plan.nodes, plan.chain_edges(), targets)
+    if dropped:
+        # Pruning made the edges explicit; the chain of the remaining nodes is kept through the contraction.
+        plan = plan.model_copy(update={"nodes": nodes, "edges": sanitise_edges([n.id for n in nodes], edges)})
     nodes, edges, added = apply_edits(plan, flags, targets)
+    nodes, edges, dropped_after = prune_redundant(nodes, edges, targets)
+    gone = {*dropped, *dropped_after}
     nodes = bind_parameters(nodes, observation)
     edges = sanitise_edges([n.id for n in nodes], edges)
     return LocalPlan(
@@ -101,13 +110,92 @@ def edit_plan(plan: LocalPlan, observation: Observation, flags: Flags, targets: 
         edges=edges,
         source=plan.source,
         attempts=plan.attempts,
-        supportive_added=[*plan.supportive_added, *added],
+        supportive_added=[i for i in [*plan.supportive_added, *added] if i not in gone],
     )
 
 
-def _unanchored(plan: LocalPlan, observation: Observation) -> LocalPlan:
+SUPPORTIVE_TOKEN_KEYS: frozenset[str] = frozenset(
+    tpl.key for action in SUPPORTIVE_ACTIONS for tpl in ACTION_TABLE[action].add
+)
+"""Token keys a supportive action makes true (``gripper_free``, ``clear``, ``aligned``), from the action table:
+a step missing one of these is a supportive need the stage left uncovered."""
+FAIL_UNANCHORED = "FAIL: No insert to anchor supportive actions on"
+
+
+@dataclass(frozen=True)
+class PairReport:
+    """What stage S did to one local plan, and the supportive needs it left uncovered."""
+
+    pair_id: str
+    flags: Flags | None
+    """The thresholded triggers (None when the plan had no insert to anchor on)."""
+    added: tuple[str, ...] = ()
+    """Steps the edits added, described (e.g. ``remove(hole00, blocker=peg03)``)."""
+    dropped: tuple[str, ...] = ()
+    """Stale or duplicate supportive steps of the input plan that were pruned, described."""
+    fail: tuple[str, ...] = ()
+    """``FAIL:`` lines (see :func:`uncovered_needs`)."""
+
+
+@dataclass(frozen=True)
+class AugmentReport:
+    """Stage S's report for one observation: one :class:`PairReport` per local plan, in input order."""
+
+    scene_id: str
+    pairs: tuple[PairReport, ...]
+
+    @property
+    def fail(self) -> list[str]:
+        """Every pair's ``FAIL:`` lines, in pair order."""
+        return [line for p in self.pairs for line in p.fail]
+
+
+def _described(plan: LocalPlan) -> dict[str, str]:
+    return {n.id: n.describe() for n in plan.nodes}
+
+
+def uncovered_needs(before: LocalPlan, after: LocalPlan, observation: Observation) -> list[str]:
+    """``FAIL:`` lines for the augmented plan, from a dry run of it (in its topological order) on the
+    *perceived* initial state: every step missing a token that a supportive action provides (a blocker no
+    remove clears, a held part no release frees, a rotated hole no align turns), and every unmet precondition
+    or grounding error the edits introduced (absent from the same dry run of the input plan). Preconditions
+    that only other pairs can provide (a hub gear that another pair mounts) are not stage S's and are not
+    reported. Each line is the action's Table II message, the pair, the step and the missing tokens."""
+    state, kinds = perceived_state(observation), perceived_kinds(observation)
+    pre_existing = {
+        (o.step.id, item)
+        for o in simulate(before.topological_order(), state, kinds)
+        for item in [*o.missing, *([o.error] if o.error else [])]
+    }
+    lines: list[str] = []
+    for o in simulate(after.topological_order(), state, kinds):
+        message = ACTION_TABLE[o.step.action].fail_message
+        if o.error and (o.step.id, o.error) not in pre_existing:
+            lines.append(f"{message}: {after.pair_id} {o.step.describe()}: {o.error.split(': ', 1)[-1]}")
+        missing = [t for t in o.missing
+                   if t.split("(", 1)[0] in SUPPORTIVE_TOKEN_KEYS or (o.step.id, t) not in pre_existing]
+        if missing:
+            lines.append(f"{message}: {after.pair_id} {o.step.describe()} missing {', '.join(missing)}")
+    return lines
+
+
+def _report(before: LocalPlan, after: LocalPlan, observation: Observation, flags: Flags) -> PairReport:
+    old, new = _described(before), _described(after)
+    return PairReport(
+        pair_id=before.pair_id,
+        flags=flags,
+        added=tuple(new[i] for i in after.supportive_added if i in new and i not in old),
+        dropped=tuple(d for i, d in old.items() if i not in new),
+        fail=tuple(uncovered_needs(before, after, observation)),
+    )
+
+
+def _unanchored(plan: LocalPlan, observation: Observation) -> tuple[LocalPlan, PairReport]:
     LOG.warning("local plan %s has no insert step; left unaugmented", plan.pair_id)
-    return plan.model_copy(update={"nodes": bind_parameters(plan.nodes, observation)})
+    line = f"{FAIL_UNANCHORED}: {plan.pair_id} has no insert of its male into its female; left unaugmented"
+    return plan.model_copy(update={"nodes": bind_parameters(plan.nodes, observation)}), PairReport(
+        plan.pair_id, None, fail=(line,)
+    )
 
 
 def augment_plan(
@@ -118,7 +206,7 @@ def augment_plan(
     ``held`` is the perceived held part when the caller already knows it (see :func:`held_part`)."""
     ends = anchors(plan)
     if ends is None:
-        return _unanchored(plan, observation)
+        return _unanchored(plan, observation)[0]
     male, female = ends
     try:
         flags, probs = decide(model, observation, male, female)
@@ -128,36 +216,69 @@ def augment_plan(
     return edit_plan(plan, observation, flags, edit_targets(observation, male, female, held))
 
 
-def augment(
+FlagSource = Callable[[Sequence[tuple[str, str]]], list[Flags]]
+"""(male, female) of every anchored plan -> their flags, in the same order."""
+
+
+def _augment_all(
+    local_plans: Sequence[LocalPlan], observation: Observation, flags_for: FlagSource
+) -> tuple[list[LocalPlan], AugmentReport]:
+    held = held_part(observation)
+    ends = [anchors(p) for p in local_plans]
+    flags = iter(flags_for([e for e in ends if e is not None]))
+    out: list[LocalPlan] = []
+    reports: list[PairReport] = []
+    for plan, end in zip(local_plans, ends, strict=True):
+        if end is None:
+            augmented, report = _unanchored(plan, observation)
+        else:
+            f = next(flags)
+            augmented = edit_plan(plan, observation, f, edit_targets(observation, *end, held))
+            report = _report(plan, augmented, observation, f)
+        for line in report.fail:
+            LOG.warning("stage S: %s", line)
+        out.append(augmented)
+        reports.append(report)
+    return out, AugmentReport(scene_id=observation.scene_id, pairs=tuple(reports))
+
+
+def augment_with_report(
     local_plans: Sequence[LocalPlan], observation: Observation, model: JSTransModel | None = None
-) -> list[LocalPlan]:
-    """Stage S: augment every local plan (``model`` defaults to the shipped checkpoint).
+) -> tuple[list[LocalPlan], AugmentReport]:
+    """Stage S (``model`` defaults to the shipped checkpoint) and its report, whose ``FAIL:`` lines name every
+    supportive need the augmented plans leave uncovered on the perceived state (:func:`uncovered_needs`).
 
     All pairs of the observation go through the mapper as one batch (same result as one at a time)."""
     if model is None:
         from pegboard.planning.augment.network import load_shipped
 
         model = load_shipped()
-    held = held_part(observation)
-    ends = [anchors(p) for p in local_plans]
-    rows: list[np.ndarray] = []
-    for plan, end in zip(local_plans, ends, strict=True):
-        if end is not None:
+    mapper = model
+
+    def flags_for(ends: Sequence[tuple[str, str]]) -> list[Flags]:
+        rows: list[np.ndarray] = []
+        for male, female in ends:
             try:
-                rows.append(features(pair_view(observation, *end), model.reference, model.feature_kind))
+                rows.append(features(pair_view(observation, male, female), mapper.reference, mapper.feature_kind))
             except FeatureError as err:
-                raise AugmentError(f"local plan {plan.pair_id}: {err}") from err
-    probs = iter(model.probabilities(np.stack(rows)) if rows else [])
-    out: list[LocalPlan] = []
-    for plan, end in zip(local_plans, ends, strict=True):
-        if end is None:
-            out.append(_unanchored(plan, observation))
-            continue
-        p = next(probs)
-        flags = thresholded(model, observation, end[1], p)
-        LOG.debug("pair %s: p=%s flags=%s", plan.pair_id, np.round(p, 3).tolist(), flags)
-        out.append(edit_plan(plan, observation, flags, edit_targets(observation, *end, held)))
-    return out
+                raise AugmentError(f"pair {male} -> {female}: {err}") from err
+        if not rows:
+            return []
+        probs = mapper.probabilities(np.stack(rows))
+        out = [thresholded(mapper, observation, female, p) for (_, female), p in zip(ends, probs, strict=True)]
+        for (male, female), p, f in zip(ends, probs, out, strict=True):
+            LOG.debug("pair %s -> %s: p=%s flags=%s", male, female, np.round(p, 3).tolist(), f)
+        return out
+
+    return _augment_all(local_plans, observation, flags_for)
+
+
+def augment(
+    local_plans: Sequence[LocalPlan], observation: Observation, model: JSTransModel | None = None
+) -> list[LocalPlan]:
+    """Stage S: augment every local plan (``model`` defaults to the shipped checkpoint); the report's ``FAIL:``
+    lines are logged (see :func:`augment_with_report` to keep them)."""
+    return augment_with_report(local_plans, observation, model)[0]
 
 
 def argmax_rule_flags(observation: Observation, male: str, female: str) -> Flags:
@@ -178,15 +299,15 @@ def argmax_rule_flags(observation: Observation, male: str, female: str) -> Flags
     return Flags(release=release, remove=remove, align=align and not suppress_align(observation, female))
 
 
+def augment_argmax_rule_with_report(
+    local_plans: Sequence[LocalPlan], observation: Observation
+) -> tuple[list[LocalPlan], AugmentReport]:
+    """Stage S with :func:`argmax_rule_flags` instead of the learned mapper (the same edits), and its report."""
+    return _augment_all(
+        local_plans, observation, lambda ends: [argmax_rule_flags(observation, m, f) for m, f in ends]
+    )
+
+
 def augment_argmax_rule(local_plans: Sequence[LocalPlan], observation: Observation) -> list[LocalPlan]:
     """Stage S with :func:`argmax_rule_flags` instead of the learned mapper (the same Table III edits)."""
-    held = held_part(observation)
-    out: list[LocalPlan] = []
-    for plan in local_plans:
-        end = anchors(plan)
-        if end is None:
-            out.append(_unanchored(plan, observation))
-            continue
-        flags = argmax_rule_flags(observation, *end)
-        out.append(edit_plan(plan, observation, flags, edit_targets(observation, *end, held)))
-    return out
+    return augment_argmax_rule_with_report(local_plans, observation)[0]
