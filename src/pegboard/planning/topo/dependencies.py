@@ -9,7 +9,8 @@ sets unrelated values of those atoms, therefore gives no edge.
 Mutual providers. When the gripper starts occupied every pair can end with ``gripper_free`` true, so pairs
 can project onto each other symmetrically; the paper does not say how such mutual edges are broken. Here they
 are resolved by what each side provides: every candidate edge is scored by how many pairs could give its
-consumer the scarcest token it carries, and edges are added scarcest first, so an edge that carries the only
+consumer the scarcest token it carries (the consumer's own pair counts when one of its earlier steps makes the
+token true), and edges are added scarcest first, so an edge that carries the only
 provider of a token (``fixed(hub)`` for a gear that sits on a hub gear) is always kept, and an edge that only
 carries an interchangeable token (``gripper_free``, which every pair provides) is the one rejected when it would
 close a cycle (recorded in :attr:`CrossInference.rejected`). Input position breaks ties only between edges that
@@ -28,6 +29,7 @@ a pair that aligns a hole with the part held from the start must do so before an
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 from pegboard import graphs
@@ -111,8 +113,14 @@ def infer_cross_edges(
             candidates.append((provider, y, carried))
             for a in carried:
                 offers[(y, a)] = offers.get((y, a), 0) + 1
+    # y's own pair counts as a provider of what an earlier step of it makes true (such an edge only serves
+    # pruning, e.g. a clear(h) the pair's own remove makes).
+    own: dict[str, set[str]] = {}
+    for _, y, _ in candidates:
+        if y not in own:
+            own[y] = {str(atom) for u in graph.internal_ancestors(y) for atom, value in graph.nodes[u].eff if value}
     # Scarcest first: the number of pairs that could give y the scarcest token this edge carries.
-    scarcity = [min(offers[(y, a)] for a in carried) for _, y, carried in candidates]
+    scarcity = [min(offers[(y, a)] + (a in own[y]) for a in carried) for _, y, carried in candidates]
     ranked = sorted(range(len(candidates)), key=lambda k: (scarcity[k], k))
     for k in ranked:
         provider, y, _ = candidates[k]
@@ -130,12 +138,24 @@ def infer_cross_edges(
 
 
 def add_sequential_constraints(graph: GlobalGraph) -> list[tuple[str, str]]:
-    """Safeguard (i): F_{i_k} -> every root of pair i_{k+1}, in input order (call when no cross edge exists)."""
+    """Safeguard (i): F_{i_k} -> every root of pair i_{k+1} (call when no cross edge exists).
+
+    The pairs are chained in input order, unless edges already in the graph (causal-link protection, which
+    runs first) order some pairs: then in a topological order of the pair-level graph, ties in input order, so
+    the chain never contradicts a protected link. An edge that would still close a cycle (gripper blocks
+    contracted) is left out.
+    """
+    index = {p: k for k, p in enumerate(graph.pair_order)}
+    pairs = graphs.quotient(graph.dag, lambda g: graph.nodes[g].pair_id)
+    try:
+        chain = graphs.topological_order(pairs, key=index.__getitem__)
+    except graphs.CycleError:
+        chain = list(graph.pair_order)
+    order = _Order(graph)
     added: list[tuple[str, str]] = []
-    for here, nxt in zip(graph.pair_order, graph.pair_order[1:], strict=False):
+    for here, nxt in itertools.pairwise(chain):
         for root in graph.pair_nodes[nxt]:
-            if not graph.internal_preds(root):
-                graph.add_edge(graph.terminal[here], root)
+            if not graph.internal_preds(root) and order.try_add(graph.terminal[here], root):
                 added.append((graph.terminal[here], root))
     return added
 
@@ -193,20 +213,23 @@ def prune_redundancy(graph: GlobalGraph, deltas: dict[str, frozenset[Literal]]) 
         e_ext = ext_effects(v)
         ancestors = _internal_ancestors(graph, v)
         toward_v = set(ancestors) | {v}
-        for u in ancestors:
-            eff = graph.nodes[u].eff
-            if not eff or not eff <= e_ext:
-                continue
-            made_true = {atom for atom, value in eff if value}
-            # Consumers of u's effects that v's providers do not precede: u's steps strictly between u and v,
-            # and u's descendants that v does not reach.
-            later = graphs.descendants(graph.internal, u)
-            after_v = graphs.descendants(graph.internal, v) | {v}
-            if any(
-                graph.nodes[w].pre & made_true and not eff <= ext_effects(w)
-                for w in later - after_v
-            ):
-                continue
+        after_v = graphs.descendants(graph.internal, v) | {v}
+        covered = {u for u in ancestors if graph.nodes[u].eff and graph.nodes[u].eff <= e_ext}
+        # A covered step stays while a step of its pair that v's providers do not precede (one between u and
+        # v, or one v does not reach) needs what u makes true, has no external provider of it and is not
+        # itself redundant; dropping one step can make another needed, hence the fixpoint.
+        changed = True
+        while changed:
+            changed = False
+            for u in graph.ordered(covered):
+                made_true = {atom for atom, value in graph.nodes[u].eff if value}
+                if any(
+                    graph.nodes[w].pre & made_true and not graph.nodes[u].eff <= ext_effects(w)
+                    for w in graphs.descendants(graph.internal, u) - after_v - covered
+                ):
+                    covered.discard(u)
+                    changed = True
+        for u in graph.ordered(covered):
             for w in graph.internal_succs(u):
                 if w not in toward_v:
                     continue

@@ -15,7 +15,7 @@ from pegboard.planning.topo.dependencies import (
     protect_causal_links,
     prune_redundancy,
 )
-from pegboard.planning.topo.graph import build_global_graph
+from pegboard.planning.topo.graph import GlobalGraph, build_global_graph
 from pegboard.planning.topo.sort import plain_sort, staged_sort
 from pegboard.world.perceived import perceived_kinds, perceived_state
 from pegboard.world.tokens import State
@@ -70,6 +70,8 @@ class TopoResult:
     protection: CrossInference = field(default_factory=CrossInference)
     input_steps: int = 0
     ungrounded: list[str] = field(default_factory=list)
+    graph: GlobalGraph | None = field(default=None, repr=False)
+    """The final global graph the sequence was sorted from (every kept edge; pruned nodes gone)."""
 
     @property
     def reduction_ratio(self) -> float:
@@ -110,11 +112,13 @@ def merge(
     cross = CrossInference()
     if cfg.cross:
         cross = infer_cross_edges(graph, deltas, s0, resolve_mutual=cfg.resolve_mutual)
-    if len(local_plans) > 1 and not cross.edges:
-        cross.sequential = add_sequential_constraints(graph)
     pruning = prune_redundancy(graph, deltas) if cfg.prune else Pruning()
     protecting = cfg.cross and cfg.protect_initial
     protection = protect_causal_links(graph, deltas, s0) if protecting else CrossInference()
+    # Safeguard (i) after the protection (it only adds edges into roots, which pruning never touches), so
+    # the sequential chain follows any order the protected links impose instead of the input order.
+    if len(local_plans) > 1 and not cross.edges:
+        cross.sequential = add_sequential_constraints(graph)
     order = staged_sort(graph, s0) if cfg.staged else plain_sort(graph, s0)
     steps = [GlobalStep(gid=g, pair_id=graph.nodes[g].pair_id, step=graph.nodes[g].step) for g in order]
     LOG.debug(
@@ -130,6 +134,7 @@ def merge(
         protection=protection,
         input_steps=sum(len(p.nodes) for p in local_plans),
         ungrounded=list(graph.ungrounded),
+        graph=graph,
     )
 
 
