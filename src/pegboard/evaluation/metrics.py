@@ -1,7 +1,11 @@
 """The paper's planning metrics (Tables II and III), computed against the true scene and the oracle.
 
-Table II (per scene): global success = the GlobalPlan dry-runs executable on the true scene; unmet = number of
-unmet precondition tokens in that dry run; out steps = plan length.
+Table II (per scene): global success = the GlobalPlan dry-runs executable on the true scene *and* assembles
+nothing the task did not ask for; unmet = number of unmet precondition tokens in that dry run; out steps =
+plan length. *Over-selected* pairs are assembled (or selected) pairs that are neither a goal pair nor a
+prerequisite of one in the truth (:func:`pegboard.world.goals.prerequisite_closure`: the pair that mounts a
+goal's female that is not fixed at scene start); a plan that assembles 16 pairs for a 4-pair task is
+executable but not a success. *Prerequisites added* are selected pairs that are such prerequisites.
 
 Table III (per pair) measures stage D on its own output, before stage S, so that the language model is
 scored and not what JS-Trans or the fallback added:
@@ -43,8 +47,9 @@ from pegboard.model import (
     Scene,
 )
 from pegboard.world import ground, initial_state, part_kinds, simulate
-from pegboard.world.goals import assign_goals, goal_spec
-from pegboard.world.oracle import prerequisite_pairs, search_exact
+from pegboard.world.actions import ACTION_TABLE, RoleSource
+from pegboard.world.goals import Combination, assign_goals, goal_spec, prerequisite_closure
+from pegboard.world.oracle import search_exact
 
 
 def _signature(step: PlanStep) -> str:
@@ -77,8 +82,15 @@ class SceneMetrics:
     scene_id: str
     dependency: str
     success: bool
+    """Executable and no over-selected pair."""
     unmet: int
     out_steps: int
+    executable: bool
+    """The global plan dry-runs executable on the true scene and meets the goal class."""
+    over_selected: int
+    """Pairs the plan assembles (or the planner selected) that are neither goals nor their prerequisites."""
+    prerequisites_added: int
+    """Pairs the plan assembles (or the planner selected) that are not goals but prerequisites of goals."""
 
 
 def scene_pair_of(scene: Scene, plan: LocalPlan) -> Pair | None:
@@ -116,7 +128,11 @@ def pair_metrics(scene: Scene, plan: LocalPlan, association: Mapping[str, str] |
         raise KeyError(f"scene {scene.id} has no pair {plan.pair_id} ({plan.male} -> {plan.female})")
     kinds = part_kinds(scene)
     start = initial_state(scene)
-    prereqs = prerequisite_pairs(scene, pair)
+    chosen = pair
+    if plan.male is not None and plan.female is not None:
+        chosen = pair.model_copy(update={"male": plan.male, "female": plan.female})
+    # The pairs the chosen parts need first (a loose hub gear mounted), as stage D plans them: assembled before.
+    prereqs = list(prerequisite_closure(scene, [chosen])[1:])
     if prereqs:
         for step in search_exact(scene, prereqs):
             start = ground(step, start, kinds).apply(start)
@@ -125,9 +141,6 @@ def pair_metrics(scene: Scene, plan: LocalPlan, association: Mapping[str, str] |
         outcomes = simulate(final.topological_order(), start, kinds)
         end = outcomes[-1].state_after if outcomes else start
         executable = all(not o.missing and o.error is None for o in outcomes) and goal_spec(scene, [pair]).met(end)
-    chosen = pair
-    if plan.male is not None and plan.female is not None:
-        chosen = pair.model_copy(update={"male": plan.male, "female": plan.female})
     oracle_nodes = [s for s in search_exact(scene, [chosen], start=start) if s.action in BASIC_ACTIONS]
     attempts = len(plan.attempts)
     first_try = bool(plan.attempts) and plan.attempts[0].accepted
@@ -161,8 +174,62 @@ class SelectionMetrics:
     scene_id: str
     selected: int
     correct: int
+    """Goal pairs met by a selected pair (as classes, one-to-one)."""
     missed: int
     spurious: int
+    """Selected pairs that are neither a goal pair nor a prerequisite of one (over-selection)."""
+    prerequisites_added: int = 0
+    """Selected pairs that are not goals but prerequisites of goals (see the module docstring)."""
+
+
+def _scene_ids(scene: Scene, combos: Sequence[Combination], association: Mapping[str, str] | None,
+               where: str) -> list[Combination]:
+    """``combos`` in scene part ids, distinct and sorted; without an association they must already be."""
+    if association is not None:
+        mapping = dict(association)
+        return sorted({(mapping.get(m, m), mapping.get(f, f)) for m, f in combos})
+    known = {p.id for p in scene.parts}
+    foreign = sorted({x for c in combos for x in c} - known)
+    if foreign:
+        raise ValueError(f"{where}: scene {scene.id} has no parts {', '.join(foreign)}; pass the association "
+                         "(pegboard.evaluation.association.associate) for a plan in perception's ids")
+    return sorted(set(combos))
+
+
+def selection_counts(scene: Scene, combos: Sequence[Combination]) -> tuple[int, int, int]:
+    """(goals met, prerequisites added, over-selected) for distinct (male, female) combinations in scene ids.
+
+    Goals are met first, as classes and one-to-one (:func:`pegboard.world.goals.assign_goals`), so that a twin
+    chosen in place of a goal part is never counted against the selection; what the goals cannot absorb is
+    then matched against the goals' prerequisite closure, and the rest is over-selection.
+    """
+    spec = goal_spec(scene)
+    closure = prerequisite_closure(scene)
+    combos = sorted(set(combos))
+    correct = len(assign_goals(combos, spec.goals, spec.catalogue, exact_only=spec.preassembled))
+    absorbed = len(assign_goals(combos, closure, spec.catalogue, exact_only=spec.preassembled))
+    return correct, absorbed - correct, len(combos) - absorbed
+
+
+def planned_assemblies(steps: Sequence[PlanStep]) -> list[Combination]:
+    """The (male, female) combinations a plan's steps make ``inserted``, read from the action table's add
+    effects (the roles bound to the step's target and part-id params), in step order."""
+    out: list[Combination] = []
+    for step in steps:
+        schema = ACTION_TABLE[step.action]
+        binding: dict[str, str] = {}
+        for role in schema.roles:
+            if role.source is RoleSource.TARGET:
+                binding[role.name] = step.target
+            elif role.source is RoleSource.PARAM:
+                value = step.params.get(role.param or role.name)
+                if isinstance(value, str):
+                    binding[role.name] = value
+        for template in schema.add:
+            if template.key == "inserted" and all(r in binding for r in template.roles):
+                male, female = (binding[r] for r in template.roles)
+                out.append((male, female))
+    return out
 
 
 def selection_metrics(
@@ -172,32 +239,58 @@ def selection_metrics(
 
     ``association`` maps instance ids to scene part ids (None: the plans already use scene ids). A selected
     (male, female) is correct when it is assigned to a goal pair whose parts it equals or has interchangeable
-    twins of, one-to-one (:func:`pegboard.world.goals.assign_goals`).
+    twins of, one-to-one (:func:`pegboard.world.goals.assign_goals`); one that is not, but is a prerequisite
+    of a goal (:func:`pegboard.world.goals.prerequisite_closure`), is a prerequisite added; the rest are
+    spurious (over-selection).
     """
     mapping = dict(association or {})
     chosen = sorted({
         (mapping.get(lp.male, lp.male), mapping.get(lp.female, lp.female))
         for lp in plans if lp.male is not None and lp.female is not None
     })
-    goals = scene.goal_pairs
-    correct = len(assign_goals(chosen, goals, {p.id: p.catalogue_id for p in scene.parts}))
+    correct, prerequisites, over = selection_counts(scene, chosen)
     return SelectionMetrics(
         scene_id=scene.id,
         selected=len(plans),
         correct=correct,
-        missed=len(goals) - correct,
-        spurious=len(chosen) - correct,
+        missed=len(scene.goal_pairs) - correct,
+        spurious=over,
+        prerequisites_added=prerequisites,
     )
 
 
-def scene_metrics(scene: Scene, plan: GlobalPlan, report: CheckReport) -> SceneMetrics:
-    """Table II quantities of one scene's global plan and its dry-run report."""
+def scene_metrics(
+    scene: Scene,
+    plan: GlobalPlan,
+    report: CheckReport,
+    association: Mapping[str, str] | None = None,
+    *,
+    selected: Sequence[LocalPlan] | None = None,
+) -> SceneMetrics:
+    """Table II quantities of one scene's global plan and its dry-run report.
+
+    Over-selection is counted on ``selected`` (the planner's local plans, with male and female) when given,
+    else on the pairs the global plan assembles (its insert steps). ``association`` maps their instance ids
+    to scene part ids; without it they must name scene parts (``ValueError`` otherwise, so that a plan in
+    perception's ids is never scored as all over-selected). An instance that maps to no part makes a pair
+    that no goal can absorb: over-selected.
+    """
+    if selected is not None:
+        raw = [(lp.male, lp.female) for lp in selected if lp.male is not None and lp.female is not None]
+    else:
+        raw = planned_assemblies([s.step for s in plan.steps])
+    combos = _scene_ids(scene, raw, association, "scene_metrics")
+    preassembled = goal_spec(scene).preassembled
+    _, prerequisites, over = selection_counts(scene, [c for c in combos if c not in preassembled])
     return SceneMetrics(
         scene_id=scene.id,
         dependency=scene.dependency.value,
-        success=report.executable,
+        success=report.executable and over == 0,
         unmet=report.unmet_count + len(report.errors),
         out_steps=len(plan.steps),
+        executable=report.executable,
+        over_selected=over,
+        prerequisites_added=prerequisites,
     )
 
 
@@ -210,7 +303,9 @@ def _mean(values: Sequence[float]) -> float:
 
 
 def table2(scenes: Sequence[SceneMetrics]) -> dict[str, float]:
-    """The Table II row: success % (global, independent, dependent), avg unmet, avg out steps."""
+    """The Table II row: success % (global, independent, dependent), avg unmet, avg out steps; then the
+    executable share alone, the share of scenes with over-selection and the mean over-selected and
+    prerequisite pairs per scene."""
     indep = [s.success for s in scenes if s.dependency == Dependency.INDEPENDENT.value]
     dep = [s.success for s in scenes if s.dependency == Dependency.DEPENDENT.value]
     return {
@@ -220,6 +315,10 @@ def table2(scenes: Sequence[SceneMetrics]) -> dict[str, float]:
         "success_rate_independent": _pct(indep),
         "success_rate_dependent": _pct(dep),
         "scenes": len(scenes),
+        "executable_rate_global": _pct([s.executable for s in scenes]),
+        "over_selection_scene_rate": _pct([s.over_selected > 0 for s in scenes]),
+        "avg_over_selected": _mean([s.over_selected for s in scenes]),
+        "avg_prerequisites_added": _mean([s.prerequisites_added for s in scenes]),
     }
 
 

@@ -9,6 +9,10 @@ metrics, so that they agree.
 
 One guard: an assembly that was already there when the scene started (a hub gear mounted on its shaft) only
 meets a goal that names it exactly; it cannot stand in for a twin that the task asks to assemble.
+
+A goal can depend on a pair the task does not name: a gear asked onto a hub gear that lies loose needs that hub
+gear mounted first. :func:`prerequisite_closure` adds those pairs, so that metrics can tell a prerequisite a
+planner rightly added from a pair nobody asked for.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from scipy.optimize import linear_sum_assignment
 
 from pegboard.model import Pair, Scene
 from pegboard.world.state import initial_state
-from pegboard.world.tokens import State, Token
+from pegboard.world.tokens import State, Token, tok
 
 EXACT_COST = 0.0
 """Assignment cost of meeting a goal with exactly its own (male, female): preferred when possible."""
@@ -143,3 +147,47 @@ def goal_spec(scene: Scene, goals: Sequence[Pair] | None = None) -> GoalSpec:
     chosen = tuple(scene.goal_pairs if goals is None else goals)
     catalogue = {p.id: p.catalogue_id for p in scene.parts}
     return GoalSpec(chosen, catalogue, frozenset(inserted_combinations(initial_state(scene))))
+
+
+def prerequisites(
+    chosen: Sequence[Pair], mounts: Sequence[Pair], state: State
+) -> tuple[list[Pair], list[str]]:
+    """The pairs of ``mounts`` needed first so that every female of ``chosen`` is fixed, and the females that no
+    pair of ``mounts`` mounts.
+
+    A pair whose female is not ``fixed`` in ``state`` (a hub gear loose on the table or in the gripper) can only
+    be assembled once that female is mounted, so every pair of ``mounts`` whose male is that female is needed,
+    and the same is asked of its own female, recursively. Pairs already in ``chosen`` are not repeated; the
+    result is in the order found (``mounts`` order at each step). The truth side calls this with the scene's
+    pairs and initial state (:func:`prerequisite_closure`), stage D with its perceived matching and state.
+    """
+    have = {p.id for p in chosen}
+    added: list[Pair] = []
+    unfixed: list[str] = []
+    queue = list(chosen)
+    while queue:
+        pair = queue.pop(0)
+        if tok("fixed", pair.female) in state:
+            continue
+        found = [m for m in mounts if m.male == pair.female]
+        if not found and pair.female not in unfixed:
+            unfixed.append(pair.female)
+        for mount in found:
+            if mount.id not in have:
+                have.add(mount.id)
+                added.append(mount)
+                queue.append(mount)
+    return added, unfixed
+
+
+def prerequisite_closure(scene: Scene, goals: Sequence[Pair] | None = None) -> tuple[Pair, ...]:
+    """``goals`` (default: the task's selected pairs) followed by the scene pairs they need first
+    (:func:`prerequisites` on the scene's pairs and its true initial state): the pair that mounts a goal's
+    female that is not fixed at scene start, recursively.
+
+    Compare selections against the closure with :func:`assign_goals`, as classes: a twin of a prerequisite
+    stands in for it as a twin stands in for a goal.
+    """
+    chosen = tuple(scene.goal_pairs if goals is None else goals)
+    added, _ = prerequisites(chosen, scene.pairs, initial_state(scene))
+    return (*chosen, *added)

@@ -15,8 +15,8 @@ The instruction (read by :mod:`pegboard.planning.decompose.instructions`) then f
 ("smallest circle peg-in-hole") keeps the one pair of that type whose male is smallest or largest by estimated
 size. A kept pair whose female perception does not see fixed (a hub gear loose on the table, or in the
 gripper) cannot be assembled until that female is mounted, so the pair of the matching that mounts it is added
-as a prerequisite, recursively (:func:`prerequisite_closure`); :func:`select_pairs_detailed` says which pairs
-were asked for and which were added.
+as a prerequisite, recursively (:func:`pegboard.world.goals.prerequisites`, the walk the truth side's goal
+closure uses too); :func:`select_pairs_detailed` says which pairs were asked for and which were added.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from pegboard.planning.decompose.instructions import (
 )
 from pegboard.scenes.catalogue import CLEARANCE_MM
 from pegboard.world import State, perceived_part, perceived_state, tok
+from pegboard.world.goals import prerequisites
 
 NOMINAL_CLEARANCE_MM = CLEARANCE_MM
 """The catalogue's clearance between a male and its female; a pair's size-fit residual is measured from it."""
@@ -50,7 +51,7 @@ _PEG_PAIR = {Shape.CIRCLE: PairType.CIRCLE_PEG_IN_HOLE, Shape.HEXAGON: PairType.
 __all__ = [
     "InstructionError", "PairSelection", "PairSelectionError", "TaskIntent", "candidate_pairs", "geometric_key",
     "match_pairs", "opening_mm", "pair_cost", "pair_id", "pair_type_of", "parse_instruction",
-    "prerequisite_closure", "select_pairs", "select_pairs_detailed",
+    "select_pairs", "select_pairs_detailed",
 ]
 
 
@@ -155,37 +156,6 @@ class PairSelection:
         return tuple(p for p in self.pairs if p.id not in added)
 
 
-def prerequisite_closure(
-    chosen: list[Pair], matching: list[Pair], state: State
-) -> tuple[list[Pair], list[str]]:
-    """Pairs of ``matching`` that must be assembled so that every female of ``chosen`` is fixed, recursively,
-    and the females no pair of ``matching`` mounts.
-
-    A female is ready when ``fixed(f)`` holds in the perceived ``state``; otherwise the pair whose male is that
-    female (a hub gear onto its shaft) is needed first, and its own female in turn.
-    """
-    by_male = {p.male: p for p in matching}
-    have = {p.id for p in chosen}
-    added: list[Pair] = []
-    unfixed: list[str] = []
-    queue = list(chosen)
-    while queue:
-        pair = queue.pop(0)
-        female = pair.female
-        if tok("fixed", female) in state:
-            continue
-        mount = by_male.get(female)
-        if mount is None:
-            if female not in unfixed:
-                unfixed.append(female)
-            continue
-        if mount.id not in have:
-            have.add(mount.id)
-            added.append(mount)
-            queue.append(mount)
-    return added, unfixed
-
-
 def select_pairs_detailed(
     observation: Observation, instruction: str, *, mode: TaskMode | None = None
 ) -> PairSelection:
@@ -215,7 +185,7 @@ def select_pairs_detailed(
         pairs = [pick(pairs, key=lambda p: (size[p.id], geometric_key(parts[p.male])))]
     if not pairs:
         raise PairSelectionError(f"instruction {instruction!r} selects no assembly pair in {observation.scene_id}")
-    added, unfixed = prerequisite_closure(pairs, every, s0)
+    added, unfixed = prerequisites(pairs, every, s0)
     blocked = {inst.id for inst in observation.instances if tok("clear", inst.id) not in s0}
 
     def order(p: Pair) -> tuple[bool, tuple[float, float, float, float, str]]:
