@@ -5,13 +5,17 @@ from __future__ import annotations
 import random
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pegboard.evaluation.association import associate
 from pegboard.evaluation.metrics import selection_metrics
-from pegboard.model import LocalPlan, Observation, PairType, Pose, Scene, TaskMode
+from pegboard.model import LocalPlan, Observation, Pair, PairType, Pose, Scene, TaskMode
 from pegboard.planning.decompose import PairSelectionError, build_world_state, parse_instruction, select_pairs
-from pegboard.planning.decompose.pairs import match_pairs
-from pegboard.world import perceived_part
+from pegboard.planning.decompose.pairs import PairSelection, match_pairs, select_pairs_detailed
+from pegboard.scenes.catalogue import PAIR_PHRASE
+from pegboard.scenes.generator import MACRO_INSTRUCTIONS
+from pegboard.world import initial_state, perceived_part, tok
 
 
 @pytest.mark.parametrize(
@@ -70,8 +74,6 @@ def test_each_mode_on_real_scenes(bench_scenes: list[Scene], bench_observations:
     obs = bench_observations[scene.id]
     every = select_pairs(obs, "assemble everything")
     kind = every[0].type
-    from pegboard.scenes.catalogue import PAIR_PHRASE
-
     assert {p.id for p in select_pairs(obs, PAIR_PHRASE[kind])} == {p.id for p in every if p.type is kind}
     with pytest.raises(PairSelectionError, match="selects no assembly pair"):
         absent = next(t for t in PairType if t not in {p.type for p in every})
@@ -133,6 +135,60 @@ def test_shuffled_instance_order_and_ids_change_no_selection(
             assert [p.id for p in again] == [f"{m}-{f}" for m, f, _ in expected]
         checked += 1
     assert checked >= 95
+
+
+INSTRUCTIONS = [*MACRO_INSTRUCTIONS, *PAIR_PHRASE.values(), *(f"{w} {p}" for p in PAIR_PHRASE.values()
+                                                                 for w in ("smallest", "largest")),
+                "put the gear onto the hub gear", "insert the biggest round pin", "stack the gears"]
+"""Canonical instructions of every mode and type, and a few paraphrases (gear-on-gear brings prerequisites)."""
+
+
+def _selection_or_error(obs: Observation, instruction: str) -> PairSelection | str:
+    try:
+        return select_pairs_detailed(obs, instruction)
+    except PairSelectionError as err:
+        return type(err).__name__
+
+
+def _check_shuffle_invariance(data: st.DataObject, scenes: list[Scene], observations: dict[str, Observation]) -> None:
+    # Half the draws from scenes with a loose hub gear under "gear-on-gear", where prerequisites get added.
+    loose = [s for s in scenes if any(tok("fixed", g.female) not in initial_state(s) for g in s.goal_pairs)]
+    if data.draw(st.booleans(), label="loose hub"):
+        scene, instruction = data.draw(st.sampled_from(loose), label="scene"), "gear-on-gear"
+    else:
+        scene = data.draw(st.sampled_from(scenes), label="scene")
+        instruction = data.draw(st.sampled_from(INSTRUCTIONS), label="instruction")
+    obs = observations[scene.id]
+    other, rename = _shuffled_and_renamed(obs, random.Random(data.draw(st.integers(0, 2**32 - 1), label="seed")))
+    base, again = _selection_or_error(obs, instruction), _selection_or_error(other, instruction)
+    if isinstance(base, str) or isinstance(again, str):
+        assert base == again
+        return
+    assert again.intent == base.intent
+
+    def renamed(pairs: tuple[Pair, ...]) -> list[tuple[str, str, PairType]]:
+        return [(rename[p.male], rename[p.female], p.type) for p in pairs]
+
+    assert [(p.male, p.female, p.type) for p in again.pairs] == renamed(base.pairs)
+    assert [(p.male, p.female, p.type) for p in again.added] == renamed(base.added)
+    assert list(again.unfixed) == [rename[f] for f in base.unfixed]
+
+
+@settings(max_examples=25, deadline=None)
+@given(data=st.data())
+def test_selection_and_prerequisites_ignore_instance_order_and_ids(
+    data: st.DataObject, bench_scenes: list[Scene], bench_observations: dict[str, Observation]
+) -> None:
+    _check_shuffle_invariance(data, bench_scenes, bench_observations)
+
+
+@pytest.mark.slow
+@settings(max_examples=500, deadline=None)
+@given(data=st.data())
+def test_selection_and_prerequisites_ignore_instance_order_and_ids_long(
+    data: st.DataObject, bench_scenes: list[Scene], bench_observations: dict[str, Observation]
+) -> None:
+    _check_shuffle_invariance(data, bench_scenes, bench_observations)
 
 
 def test_world_state_has_components_gripper_blockers_and_goal(

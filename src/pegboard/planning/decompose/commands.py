@@ -95,10 +95,12 @@ def run_suite(
         started = time.perf_counter()
         try:
             result = decompose_detailed(observations[scene.id], scene.task.instruction, llm, config=config)
-        except ValueError as err:  # PairSelectionError: perception made the instruction select nothing
+        except PairSelectionError as err:
+            # Not understood (InstructionError), or perception made it select nothing: the scene is planned with
+            # no pairs and scored as such, never replaced by a guess.
             logger.warning("%s: %s", scene.id, err)
             result = DecomposeResult(scene_id=scene.id, instruction=scene.task.instruction,
-                                     mode=_inferred_mode(scene.task.instruction),
+                                     mode=_recorded_mode(scene.task.instruction),
                                      llm=f"{llm.name}/{llm.model}", pairs=[])
         elapsed = time.perf_counter() - started
         atomic_write_text(path, result.model_dump_json() + "\n")
@@ -111,8 +113,10 @@ def run_suite(
     return metrics
 
 
-def _inferred_mode(instruction: str) -> TaskMode:
-    """The mode stage D reads from an instruction (macro when it cannot read one), never the scene's label."""
+def _recorded_mode(instruction: str) -> TaskMode:
+    """The mode field of a result with no pairs: the mode stage D reads from the instruction, never the
+    scene's label. An instruction it cannot read has no mode; the field then says macro only because it
+    must say something, and nothing is selected by it (the result has no pairs)."""
     try:
         return parse_instruction(instruction).mode
     except PairSelectionError:
