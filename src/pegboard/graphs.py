@@ -34,6 +34,10 @@ def find_cycle(graph: nx.DiGraph) -> list[Any] | None:
 
     The search starts from the graph's nodes in insertion order, so the cycle reported is deterministic.
     """
+    # networkx's find_cycle walks edges, which is slow on dense DAGs; a DAG test is one Kahn pass, and the
+    # cycle path is only searched for when there is one to report.
+    if nx.is_directed_acyclic_graph(graph):
+        return None
     try:
         edges = nx.find_cycle(graph, orientation="original")
     except nx.NetworkXNoCycle:
