@@ -37,13 +37,14 @@ from pegboard.planning.augment.features import (
 
 __all__ = [
     "EPSILON", "INPUT_DIM", "AugmentError", "EditTargets", "FeatureError", "FeatureKind", "Flags", "PairView",
-    "Reference", "apply_edits", "augment", "bind_parameters", "delta_js", "delta_prob", "features",
-    "js_divergence", "l1_normalise", "pair_view", "sanitise_edges",
+    "Reference", "apply_edits", "augment", "augment_with_report", "bind_parameters", "delta_js", "delta_prob",
+    "features", "js_divergence", "l1_normalise", "pair_view", "sanitise_edges",
 ]
 
 
 if TYPE_CHECKING:
     from pegboard.planning.augment.network import JSTransModel
+    from pegboard.planning.augment.pipeline import AugmentReport
 
 
 def augment(
@@ -54,3 +55,13 @@ def augment(
     from pegboard.planning.augment.pipeline import augment as _augment
 
     return _augment(local_plans, observation, model)
+
+
+def augment_with_report(
+    local_plans: Sequence[LocalPlan], observation: Observation, model: JSTransModel | None = None
+) -> tuple[list[LocalPlan], AugmentReport]:
+    """Stage S and its report of uncovered supportive needs (``FAIL:`` lines); a lazy wrapper of
+    :func:`pegboard.planning.augment.pipeline.augment_with_report`."""
+    from pegboard.planning.augment.pipeline import augment_with_report as _augment_with_report
+
+    return _augment_with_report(local_plans, observation, model)

@@ -25,13 +25,16 @@ from pegboard.world.actions import ACTION_TABLE
 from pegboard.world.checker import simulate
 from pegboard.world.perceived import perceived_kinds, perceived_part, perceived_state
 from pegboard.world.state import SYMMETRY_DEG
+from pegboard.world.tokens import State
 
 LOG = logging.getLogger(__name__)
 
 
-def held_part(observation: Observation) -> str | None:
-    """The part perception believes is in the gripper, if any."""
-    held = next((t.args[0] for t in perceived_state(observation) if t.key == "holding"), None)
+def held_part(observation: Observation, state: State | None = None) -> str | None:
+    """The part perception believes is in the gripper, if any (``state``: the observation's perceived state,
+    when the caller has it)."""
+    state = perceived_state(observation) if state is None else state
+    held = next((t.args[0] for t in state if t.key == "holding"), None)
     if held is None:
         # Occupied gripper without a consistent grasped instance: fall back to the most-likely grasped part.
         occupied = any(
@@ -53,14 +56,21 @@ LOOKUP = _Lookup.LOOKUP
 
 
 def edit_targets(
-    observation: Observation, male: str, female: str, held: str | None | _Lookup = LOOKUP
+    observation: Observation,
+    male: str,
+    female: str,
+    held: str | None | _Lookup = LOOKUP,
+    *,
+    state: State | None = None,
 ) -> EditTargets:
     """What the edits act on: the perceived held part (``held``, else read from the observation) and every
-    perceived ``on(blocker, lower)`` relation (the edits follow the ones above the male and the female)."""
+    perceived ``on(blocker, lower)`` relation (the edits follow the ones above the male and the female);
+    ``state`` is the observation's perceived state when the caller has it."""
+    state = perceived_state(observation) if state is None else state
     if held is LOOKUP:
-        held = held_part(observation)
+        held = held_part(observation, state)
     assert not isinstance(held, _Lookup)
-    resting = tuple(sorted((t.args[1], t.args[0]) for t in perceived_state(observation) if t.key == "on"))
+    resting = tuple(sorted((t.args[1], t.args[0]) for t in state if t.key == "on"))
     return EditTargets(male=male, female=female, held=held, resting=resting)
 
 
@@ -154,14 +164,21 @@ def _described(plan: LocalPlan) -> dict[str, str]:
     return {n.id: n.describe() for n in plan.nodes}
 
 
-def uncovered_needs(before: LocalPlan, after: LocalPlan, observation: Observation) -> list[str]:
+def uncovered_needs(
+    before: LocalPlan,
+    after: LocalPlan,
+    observation: Observation,
+    *,
+    perceived: tuple[State, dict[str, PartKind]] | None = None,
+) -> list[str]:
     """``FAIL:`` lines for the augmented plan, from a dry run of it (in its topological order) on the
     *perceived* initial state: every step missing a token that a supportive action provides (a blocker no
     remove clears, a held part no release frees, a rotated hole no align turns), and every unmet precondition
     or grounding error the edits introduced (absent from the same dry run of the input plan). Preconditions
     that only other pairs can provide (a hub gear that another pair mounts) are not stage S's and are not
-    reported. Each line is the action's Table II message, the pair, the step and the missing tokens."""
-    state, kinds = perceived_state(observation), perceived_kinds(observation)
+    reported. Each line is the action's Table II message, the pair, the step and the missing tokens.
+    ``perceived`` is the observation's (perceived state, perceived kinds) when the caller has them."""
+    state, kinds = perceived or (perceived_state(observation), perceived_kinds(observation))
     pre_existing = {
         (o.step.id, item)
         for o in simulate(before.topological_order(), state, kinds)
@@ -179,14 +196,17 @@ def uncovered_needs(before: LocalPlan, after: LocalPlan, observation: Observatio
     return lines
 
 
-def _report(before: LocalPlan, after: LocalPlan, observation: Observation, flags: Flags) -> PairReport:
+def _report(
+    before: LocalPlan, after: LocalPlan, observation: Observation, flags: Flags,
+    perceived: tuple[State, dict[str, PartKind]],
+) -> PairReport:
     old, new = _described(before), _described(after)
     return PairReport(
         pair_id=before.pair_id,
         flags=flags,
         added=tuple(new[i] for i in after.supportive_added if i in new and i not in old),
         dropped=tuple(d for i, d in old.items() if i not in new),
-        fail=tuple(uncovered_needs(before, after, observation)),
+        fail=tuple(uncovered_needs(before, after, observation, perceived=perceived)),
     )
 
 
@@ -223,7 +243,8 @@ FlagSource = Callable[[Sequence[tuple[str, str]]], list[Flags]]
 def _augment_all(
     local_plans: Sequence[LocalPlan], observation: Observation, flags_for: FlagSource
 ) -> tuple[list[LocalPlan], AugmentReport]:
-    held = held_part(observation)
+    perceived = (perceived_state(observation), perceived_kinds(observation))
+    held = held_part(observation, perceived[0])
     ends = [anchors(p) for p in local_plans]
     flags = iter(flags_for([e for e in ends if e is not None]))
     out: list[LocalPlan] = []
@@ -233,8 +254,8 @@ def _augment_all(
             augmented, report = _unanchored(plan, observation)
         else:
             f = next(flags)
-            augmented = edit_plan(plan, observation, f, edit_targets(observation, *end, held))
-            report = _report(plan, augmented, observation, f)
+            augmented = edit_plan(plan, observation, f, edit_targets(observation, *end, held, state=perceived[0]))
+            report = _report(plan, augmented, observation, f, perceived)
         for line in report.fail:
             LOG.warning("stage S: %s", line)
         out.append(augmented)
