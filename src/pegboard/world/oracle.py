@@ -22,10 +22,18 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from pegboard.model import ActionName, GlobalPlan, GlobalStep, LocalPlan, Pair, PartKind, PlanSource, PlanStep, Scene
-from pegboard.world.actions import ACTION_TABLE, GroundAction, GroundingError, LiveState, RoleSource, ground, held_part
+from pegboard.world.actions import (
+    ACTION_TABLE,
+    GroundAction,
+    GroundingError,
+    LiveState,
+    Role,
+    RoleSource,
+    ground,
+)
 from pegboard.world.goals import GoalSpec, goal_spec
 from pegboard.world.state import goal_token, initial_state, part_kinds
-from pegboard.world.tokens import State, Token
+from pegboard.world.tokens import State
 
 log = logging.getLogger(__name__)
 
@@ -45,10 +53,30 @@ class OracleError(RuntimeError):
     """The oracle found no plan (the scene is unsolvable) or ran out of its search budget."""
 
 
+class SearchBudgetError(OracleError):
+    """The search ran out of its expansion budget before it found a plan or proved there is none."""
+
+
 @dataclass(frozen=True)
 class _Move:
     step: PlanStep
     action: GroundAction
+
+
+_GUARDED_ROLES: dict[ActionName, tuple[Role, ...]] = {
+    name: tuple(dict.fromkeys(schema.role(tpl.roles[0]) for tpl in schema.add if tpl.key == "clear"))
+    for name, schema in ACTION_TABLE.items()
+}
+"""Per action, the roles whose ``clear`` it adds: the guard on clear reads the coverers of the parts they bind."""
+
+
+def _role_value(role: Role, step: PlanStep, support: str | None, held: str | None) -> object:
+    """The part id ``role`` binds for ``step`` in a state with this support and held part (as ground does)."""
+    if role.source is RoleSource.TARGET:
+        return step.target
+    if role.source is RoleSource.PARAM:
+        return step.params.get(role.param or role.name)
+    return support if role.source is RoleSource.SUPPORT else held
 
 
 class _Grounder:
@@ -86,9 +114,8 @@ class _Grounder:
             yield self._step(ActionName.RELEASE, held)
             for f in self.parts:
                 yield self._step(ActionName.INSERT, held, "into", f)
-        for t in sorted(state):
-            if t.key == "on":
-                yield self._step(ActionName.REMOVE, t.args[1], "blocker", t.args[0])
+        for t in sorted(t for t in state if t.key == "on"):
+            yield self._step(ActionName.REMOVE, t.args[1], "blocker", t.args[0])
 
     def applicable(self, state: State) -> list[_Move]:
         """All steps whose roles ground and whose preconditions hold in ``state``, in a deterministic order."""
@@ -99,8 +126,12 @@ class _Grounder:
         for key in self._candidates(state, held):
             step = self._steps[key]
             support = view.support_of(step.target)
-            bound = (step.target, key[2], support, held)
-            cache_key = (key, support, held, tuple(view.coverers(p) if p else None for p in bound))
+            guarded = tuple(
+                view.coverers(part)
+                for role in _GUARDED_ROLES[step.action]
+                if isinstance(part := _role_value(role, step, support, held), str)
+            )
+            cache_key = (key, support, held, guarded)
             if cache_key not in self._ground:
                 try:
                     self._ground[cache_key] = ground(step, view, self.kinds)
@@ -120,39 +151,63 @@ def lower_bound(state: State, goals: Sequence[Pair]) -> int:
     must be localized (a male to pick, a female to insert into, and again for a female that is itself an
     unmet male, since picking consumes its pose); one align per misaligned female; one action per blocker
     that no counted pick will move; one release if the gripper holds a part no unmet goal inserts.
+
+    Under the guarded ``clear`` every part resting on a part that must be clear has to move, and each such
+    move is its own action, so counting one per blocker stays admissible with several blockers on one part.
     """
-    unmet = [p for p in goals if goal_token(p) not in state]
+    # One pass over the state into id sets: membership tests on strings, no Token built per goal.
+    inserted: set[tuple[str, str]] = set()
+    occupied: set[str] = set()
+    movable: set[str] = set()
+    fixed: set[str] = set()
+    localized: set[str] = set()
+    misaligned: set[str] = set()
+    resting_on: dict[str, list[str]] = {}
+    holding: list[str] = []
+    for t in state:
+        key = t.key
+        if key == "inserted":
+            inserted.add((t.args[0], t.args[1]))
+            occupied.add(t.args[1])
+        elif key == "movable":
+            movable.add(t.args[0])
+        elif key == "fixed":
+            fixed.add(t.args[0])
+        elif key == "localized":
+            localized.add(t.args[0])
+        elif key == "misaligned":
+            misaligned.add(t.args[0])
+        elif key == "on":
+            resting_on.setdefault(t.args[1], []).append(t.args[0])
+        elif key == "holding":
+            holding.append(t.args[0])
+    unmet = [p for p in goals if (p.male, p.female) not in inserted]
     if not unmet:
         return 0
     # Dead ends: a goal male fixed somewhere else, or a goal female already taken by another part. No action
     # undoes an insert, so no plan can recover; pruning these keeps A* off long plateaus of hopeless states.
-    occupied = {t.args[1] for t in state if t.key == "inserted"}
     for p in unmet:
-        if Token("movable", (p.male,)) not in state or p.female in occupied:
+        if p.male not in movable or p.female in occupied:
             return DEAD_END
-    held = held_part(state)
+    held = min(holding, default=None)  # as held_part(state)
     males = {p.male for p in unmet}
     # A female that is not fixed yet (a hub gear still loose) must itself be mounted by some insert first:
     # count it like a male (its pick, its localizes) plus that insert.
-    implied = {p.female for p in unmet if Token("fixed", (p.female,)) not in state} - males
+    implied = {p.female for p in unmet if p.female not in fixed} - males
     males |= implied
+    females = {p.female for p in unmet}
     count = len(unmet) + len(implied) + sum(1 for m in males if m != held)  # inserts + picks
     need_clear: list[str] = []
-    for part in sorted({p.male for p in unmet} | {p.female for p in unmet}):
-        localized = Token("localized", (part,)) in state
+    for part in sorted({p.male for p in unmet} | females):
         is_male = part in males
-        is_female = any(p.female == part for p in unmet)
-        if is_male and part != held and not localized:
+        is_female = part in females
+        if is_male and part != held and part not in localized:
             count += 1
-        if is_female and (not localized or is_male):
+        if is_female and (part not in localized or is_male):
             count += 1
         if (is_male and part != held) or is_female:
             need_clear.append(part)
-    count += sum(1 for p in unmet if Token("misaligned", (p.female,)) in state)
-    resting_on: dict[str, list[str]] = {}
-    for t in state:
-        if t.key == "on":
-            resting_on.setdefault(t.args[1], []).append(t.args[0])
+    count += sum(1 for p in unmet if p.female in misaligned)
     seen = set(need_clear)
     queue = deque(need_clear)
     while queue:
@@ -184,34 +239,42 @@ def search(
     """A shortest plan from ``start`` (default: the scene's true initial state) that meets the goal class.
 
     Goals are equivalence classes (:mod:`pegboard.world.goals`): the plan may assemble an interchangeable twin
-    of a goal's part. Each concrete reading of the class is searched by A* (:func:`search_exact`), the exact
-    reading first and then in order of their admissible bounds at the start; a reading whose bound is not
-    below the best plan found so far is skipped (branch and bound), so the result is minimal over every reading
-    searched (see :data:`READING_MAX_EXPANSIONS`). Among equally short
-    plans the exact reading (the goals as named) wins.
+    of a goal's part. Each concrete reading of the class is searched by A* (:func:`search_exact`) in order of
+    their admissible bounds at the start (the exact reading, the goals as named, first among equal bounds);
+    the first reading that has a plan gets the whole budget, and every later one looks only for a strictly
+    shorter plan, so a reading whose bound is not below the best plan found so far is skipped (branch and
+    bound). The result is minimal over every reading searched (see :data:`READING_MAX_EXPANSIONS`). Among
+    equally short plans the exact reading wins.
     """
     state0 = initial_state(scene) if start is None else start
     spec = goal_spec(scene, goals)
     readings = spec.bindings()
     bounds = [lower_bound(state0, reading) for reading in readings]
-    # The exact reading first (its bound is tight on the generator's scenes, so it finishes fast), then the
-    # twins by their bound.
-    order = [0, *sorted(range(1, len(readings)), key=lambda k: (bounds[k], k))]
+    # Lowest bound first: a twin reading can be cheaper than the exact one (a twin that needs no remove), and
+    # searching it first makes the readings above it skip at once instead of each exhausting its budget while
+    # proving it cannot beat the exact plan.
+    order = sorted(range(len(readings)), key=lambda k: (bounds[k], k))
     best: list[PlanStep] | None = None
     last_error: OracleError | None = None
     for k in order:
-        if bounds[k] >= DEAD_END or (best is not None and bounds[k] >= len(best)):
+        # The exact reading (k == 0) may also tie the best plan, and wins the tie.
+        below = None if best is None else len(best) + (1 if k == 0 else 0)
+        if bounds[k] >= DEAD_END or (below is not None and bounds[k] >= below):
             continue
         budget = max_expansions if best is None else min(max_expansions, READING_MAX_EXPANSIONS)
         try:
-            steps = search_exact(scene, readings[k], start=state0, max_expansions=budget)
-        except OracleError as err:
+            # A* prunes every node whose admissible f reaches ``below``, so a reading without a shorter plan is
+            # usually refuted in a few expansions.
+            steps = search_exact(scene, readings[k], start=state0, max_expansions=budget, below=below)
+        except SearchBudgetError as err:
             if best is not None:
                 log.info("scene %s: skipped a goal reading after %d expansions", scene.id, budget)
             last_error = err
             continue
-        if best is None or len(steps) < len(best):
-            best = steps
+        except OracleError as err:
+            last_error = err
+            continue
+        best = steps
     if best is None:
         goal_set = ", ".join(sorted(str(goal_token(p)) for p in goals))
         raise last_error or OracleError(f"scene {scene.id}: no plan reaches the class of {goal_set}")
@@ -224,11 +287,14 @@ def search_exact(
     *,
     start: State | None = None,
     max_expansions: int = DEFAULT_MAX_EXPANSIONS,
+    below: int | None = None,
 ) -> list[PlanStep]:
     """A* from ``start`` to a state where every goal token holds *exactly as named* (one concrete reading).
 
     Among equally short plans it prefers ones that finish a pair before starting the next (a step that
     continues the previous step's pair wins ties), which is both more readable and kinder to execution.
+    With ``below``, only plans shorter than ``below`` are sought (nodes whose admissible f reaches it are
+    pruned); :class:`OracleError` says there is none, :class:`SearchBudgetError` that the budget ran out.
     """
     state0 = initial_state(scene) if start is None else start
     grounder = _Grounder(scene)
@@ -239,8 +305,10 @@ def search_exact(
         ids = [step.target, *(v for v in step.params.values() if isinstance(v, str))]
         return next((pair_of_part[i] for i in ids if i in pair_of_part), None)
 
+    limit = DEAD_END if below is None else below
     counter = itertools.count()
-    frontier: list[tuple[int, int, int, int, State]] = [(lower_bound(state0, goals), 0, 0, next(counter), state0)]
+    h0 = lower_bound(state0, goals)
+    frontier: list[tuple[int, int, int, int, State]] = [(h0, 0, 0, next(counter), state0)] if h0 < limit else []
     parent: dict[State, tuple[State, PlanStep] | None] = {state0: None}
     focus: dict[State, str | None] = {state0: None}
     best_g: dict[State, int] = {state0: 0}
@@ -254,12 +322,12 @@ def search_exact(
             return _reconstruct(parent, state)
         expansions += 1
         if expansions > max_expansions:
-            raise OracleError(f"scene {scene.id}: oracle search exceeded {max_expansions} expansions")
+            raise SearchBudgetError(f"scene {scene.id}: oracle search exceeded {max_expansions} expansions")
         for move in grounder.applicable(state):
             nxt = move.action.apply(state)
             if g + 1 < best_g.get(nxt, 1 << 30):
                 h = lower_bound(nxt, goals)
-                if h >= DEAD_END:
+                if h >= DEAD_END or g + 1 + h >= limit:
                     continue
                 step_pair = pair_of(move.step)
                 switch = int(focus[state] is not None and step_pair is not None and step_pair != focus[state])
@@ -267,7 +335,8 @@ def search_exact(
                 parent[nxt] = (state, move.step)
                 focus[nxt] = step_pair or focus[state]
                 heapq.heappush(frontier, (g + 1 + h, -(g + 1), switch, next(counter), nxt))
-    raise OracleError(f"scene {scene.id}: no plan reaches {', '.join(sorted(map(str, goal_set)))}")
+    shorter = "" if below is None else f" in fewer than {below} steps"
+    raise OracleError(f"scene {scene.id}: no plan reaches {', '.join(sorted(map(str, goal_set)))}{shorter}")
 
 
 def _reconstruct(parent: dict[State, tuple[State, PlanStep] | None], state: State) -> list[PlanStep]:
