@@ -25,6 +25,7 @@ MACRO = [
     "build the entire kit", "insert everything", "put all the parts where they belong", "assemble the rest",
     "could you finish the assembly?",
     "assemble every pair", "fit all components together", "do the full assembly",
+    "finish assembling everything", "Put all the pieces together.", "Assemble all of the pairs.", "the assembled kit",
 ]
 
 CATEGORY = [
@@ -51,6 +52,8 @@ CATEGORY = [
     ("put the gear onto the hub gear", GOG), ("mount the spur gears on the hub gears", GOG),
     ("put each cog on top of its hub", GOG), ("stack gears", GOG), ("fill the hub gears with gears", GOG),
     ("gears on gears", GOG), ("place the gear on the stub of the hub gear", GOG),
+    ("mount the gear onto the other gear", GOG), ("put the top gear on the hub", GOG),
+    ("placing each gear on top of a hub gear", GOG), ("stacking the cogs", GOG),
 ]
 
 ATTRIBUTE = [
@@ -65,12 +68,16 @@ ATTRIBUTE = [
     ("largest gear-on-shaft", SHAFT, False), ("smallest gear-on-shaft", SHAFT, True),
     ("put the biggest cog on its axle", SHAFT, False), ("mount the smallest gear onto a shaft", SHAFT, True),
     ("the tiny gear on the post", SHAFT, True), ("smallest gear on gear", GOG, True),
+    ("insert the round peg with the smallest diameter", CIRCLE, True),
+    ("mount the gear with the largest diameter on a shaft", SHAFT, False),
+    ("take the biggest hexagon peg and insert it", HEX, False),
 ]
 
 NOT_UNDERSTOOD = [
     ("make me a sandwich", "'sandwich'"),
     ("assemble the blue ones", "'blue'"),
     ("large and small square pegs", "conflicting size"),
+    ("stack the small gear on the big gear", "conflicting size"),
     ("the biggest and the smallest round peg", "conflicting size"),
     ("the large one", "of what"),
     ("the smallest pair", "of what"),
@@ -90,6 +97,8 @@ NOT_UNDERSTOOD = [
     ("insert every small square peg", "not every small"),
     ("please", "names no pair type"),
     ("put the pegs away", "'away'"),
+    ("assemble everything except the others", "restrictions"),
+    ("put the round pegs into the round holes and the square pegs into the square holes", "several shapes"),
     ("", "empty"),
     ("?!", "empty"),
 ]

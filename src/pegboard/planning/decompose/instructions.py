@@ -138,20 +138,21 @@ PLAIN_SIZE_WORDS: dict[Size, tuple[str, ...]] = {
 """Plain (not superlative) size adjectives: "the large one" picks the largest, "every large peg" is rejected."""
 
 MACRO_WORDS = (
-    "everything", "all", "whole", "entire", "entirety", "complete", "completely", "finish", "full", "fully",
-    "assembly", "assemble", "together", "build", "anything", "kit", "lot", "rest",
+    "everything", "all", "whole", "entire", "entirety", "completely", "full", "fully",
+    "assembly", "together", "anything", "kit", "lot", "rest",
 )
+MACRO_VERBS = ("assemble", "build", "complete", "finish")
+"""Verbs that, with no pair type named, ask for everything; each also matches its inflections."""
 MACRO_NOUNS = ("pair", "part", "piece", "component", "item", "object", "thing")
 """Generic nouns: with no pair type named they mean every pair ("assemble all pairs")."""
 
 ATTACH_WORDS = ("on", "onto", "in", "into", "inside", "to", "upon", "over", "atop", "on top of", "on to", "in to")
 WITH_WORDS = ("with", "using")
-STACK_WORDS = ("stack", "stacks", "stacked", "stacking")
 UNIVERSAL_WORDS = ("all", "every", "each", "both")
 NUMBER_WORDS = ("two", "three", "four", "five", "six", "seven", "eight", "nine", "ten", "eleven", "twelve",
                 "couple", "several", "few", "many", "some")
 NEGATION_WORDS = ("not", "no", "none", "except", "excluding", "without", "but", "never", "dont", "don",
-                  "doesnt", "other", "others", "besides", "apart", "instead", "leave", "skip", "ignore")
+                  "doesnt", "others", "besides", "apart", "instead", "leave", "skip", "ignore")
 """Words that restrict a selection in a way the three modes cannot."""
 
 FUNCTION_WORDS = (
@@ -160,11 +161,8 @@ FUNCTION_WORDS = (
     "my", "our", "your", "you", "i", "id", "im", "we", "me", "us", "ones", "which", "where", "only",
     # quantifiers that select nothing by themselves
     "every", "each", "both", "any",
-    # verbs of placing and their helpers
-    "put", "place", "insert", "mount", "fit", "fits", "attach", "install", "set", "slide", "push", "press",
-    "seat", "drop", "stick", "move", "fill", "load", "populate", "join", "connect", "get", "take",
-    "pick", "grab", "bring", "position", "do", "go", "goes", "belong", "belongs", "is", "are", "be",
-    "up", "down", "back", "ahead",
+    # helpers of the verbs of placing (the verbs themselves, with their inflections, are PLACING_VERBS)
+    "do", "go", "goes", "belong", "belongs", "is", "are", "be", "up", "down", "back", "ahead",
     # requests and manner
     "please", "kindly", "can", "could", "would", "will", "shall", "should", "must", "want", "like", "need",
     "let", "lets", "try", "just", "simply", "carefully", "gently", "precisely", "properly", "correctly",
@@ -172,8 +170,33 @@ FUNCTION_WORDS = (
     # modifiers that do not change which pairs are meant
     "respective", "respectively", "corresponding", "matching", "appropriate", "right", "correct", "proper",
     "own", "available", "remaining", "free", "empty", "open", "single", "kind", "type", "sort", "shape",
-    "shaped", "size", "sized", "of", "for", "at", "from", "by", "board", "pegboard", "table", "workspace",
+    "shaped", "size", "sized", "diameter", "width", "radius", "other", "top", "upper", "bottom", "lower",
+    "insertion", "than", "plugging", "plugged", "of", "for", "at", "from", "by", "board", "pegboard", "table",
+    "workspace",
 )
+
+PLACING_VERBS = (
+    "put", "place", "insert", "mount", "fit", "attach", "install", "set", "slide", "push", "press", "seat",
+    "drop", "stick", "move", "fill", "load", "populate", "join", "connect", "get", "take", "pick", "grab",
+    "bring", "position",
+)
+"""Verbs of placing; each also matches its -s, -ing and -ed forms ("inserting", "placed")."""
+_DOUBLING = frozenset({"put", "set", "fit", "get", "drop", "plug", "grab"})
+_IRREGULAR = {"put": ("put",), "set": ("set",), "take": ("took", "taken"), "get": ("got",), "bring": ("brought",)}
+
+
+def _verb_forms(verb: str) -> tuple[str, ...]:
+    """A verb's -s, -ing and -ed forms (the few irregular pasts of :data:`PLACING_VERBS` from a table)."""
+    if verb in _DOUBLING:
+        stem = verb + verb[-1]
+    elif verb.endswith("e"):
+        stem = verb[:-1]
+    else:
+        stem = verb
+    third = verb + ("es" if verb.endswith(("s", "x", "ch", "sh")) else "s")
+    past = _IRREGULAR.get(verb, (stem + "ed",))
+    return (verb, third, stem + "ing", *past)
+
 
 PRONOUN_ONE_AFTER = frozenset({"the", "that", "this", "each", "every", "which", "any"})
 """Words after which "one" is a pronoun ("the large one", "each one"); elsewhere it is a count ("one peg")."""
@@ -205,18 +228,24 @@ def _build_lexicon() -> dict[tuple[str, ...], Entry]:
 
     for word in FUNCTION_WORDS:
         add(word, Entry(Sense.FUNCTION, universal=word in UNIVERSAL_WORDS))
+    for verb in PLACING_VERBS:
+        for form in _verb_forms(verb):
+            add(form, Entry(Sense.FUNCTION))
     for word in MACRO_WORDS:
         add(word, Entry(Sense.MACRO, universal=word in UNIVERSAL_WORDS))
-    for noun in MACRO_NOUNS:
-        for form in _phrase_forms(noun):
+    for verb in MACRO_VERBS:
+        for form in _verb_forms(verb):
             add(form, Entry(Sense.MACRO))
+    for noun in MACRO_NOUNS:
+        for noun_form in _phrase_forms(noun):
+            add(noun_form, Entry(Sense.MACRO))
     for shape, words in SHAPE_WORDS.items():
         for word in words:
             add(word, Entry(Sense.SHAPE, shape))
     for part, words in NOUN_WORDS.items():
         for word in words:
-            for form in _phrase_forms(word):
-                add(form, Entry(Sense.NOUN, part))
+            for noun_form in _phrase_forms(word):
+                add(noun_form, Entry(Sense.NOUN, part))
     for size, words in SIZE_WORDS.items():
         for word in words:
             add(word, Entry(Sense.SIZE, size))
@@ -227,7 +256,7 @@ def _build_lexicon() -> dict[tuple[str, ...], Entry]:
         add(word, Entry(Sense.ATTACH))
     for word in WITH_WORDS:
         add(word, Entry(Sense.WITH))
-    for word in STACK_WORDS:
+    for word in _verb_forms("stack"):
         add(word, Entry(Sense.STACK))
     for word in NUMBER_WORDS:
         add(word, Entry(Sense.NUMBER))
@@ -300,17 +329,32 @@ def _quoted(words: list[str] | tuple[str, ...]) -> str:
     return ", ".join(f"{w!r}" for w in words)
 
 
+def _noun_before_attach(words: tuple[tuple[str, Entry], ...]) -> bool:
+    """Whether a part noun comes before the next attachment preposition (what "with" introduces)."""
+    for _, entry in words:
+        if entry.sense is Sense.ATTACH:
+            return False
+        if entry.sense is Sense.NOUN:
+            return True
+    return False
+
+
 def _roles(reading: Reading) -> tuple[set[Noun], set[Noun], bool]:
     """(moving nouns, receiving nouns, stack verb seen), from the split at the first attachment preposition
-    (or "with", which reverses the sides) that follows a part word."""
+    that follows a part word, or at "with" when it introduces a part noun ("fill the holes with pegs"), which
+    reverses the sides ("the gear with the largest diameter on a shaft" splits at "on")."""
     content = (Sense.NOUN, Sense.SHAPE)
     split, reverse = None, False
     seen_part = False
-    for idx, (_, entry) in enumerate(reading.words):
+    words = reading.words
+    for idx, (_, entry) in enumerate(words):
         if entry.sense in content:
             seen_part = True
-        elif entry.sense in (Sense.ATTACH, Sense.WITH) and seen_part:
-            split, reverse = idx, entry.sense is Sense.WITH
+        elif entry.sense is Sense.ATTACH and seen_part:
+            split = idx
+            break
+        elif entry.sense is Sense.WITH and seen_part and _noun_before_attach(words[idx + 1:]):
+            split, reverse = idx, True
             break
     moving: set[Noun] = set()
     receiving: set[Noun] = set()
