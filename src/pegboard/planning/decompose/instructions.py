@@ -35,8 +35,10 @@ from __future__ import annotations
 
 import re
 import unicodedata
+from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
+from types import MappingProxyType
 
 from pegboard.model import PairType, Shape, TaskMode
 
@@ -268,8 +270,8 @@ def _build_lexicon() -> dict[tuple[str, ...], Entry]:
     return lex
 
 
-LEXICON: dict[tuple[str, ...], Entry] = _build_lexicon()
-"""Token tuple -> meaning. Built once from the word tables above; read-only by convention."""
+LEXICON: Mapping[tuple[str, ...], Entry] = MappingProxyType(_build_lexicon())
+"""Token tuple -> meaning, built once from the word tables above (read-only)."""
 
 _INNER_APOSTROPHE = re.compile(r"(?<=\w)['\u2019](?=\w)")
 _TOKEN = re.compile(r"[^\W_]+")
