@@ -148,8 +148,8 @@ def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | Non
         )
         if result.error:
             errors[scene.id] = result.error
-        scene_rows.append(scene_metrics(scene, plan, report))
         ids = associate(result.observation, scene)
+        scene_rows.append(scene_metrics(scene, plan, report, ids, selected=result.local_plans.plans))
         sel = selection_metrics(scene, result.local_plans.plans, ids)
         selection["expected"] += sel.correct + sel.missed
         selection["correct"] += sel.correct

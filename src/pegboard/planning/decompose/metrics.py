@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 from pegboard.model import BASIC_ACTIONS, Observation, PlanSource, Scene
 from pegboard.model.decompose import DecomposeResult
 from pegboard.world import local_plan
-from pegboard.world.goals import assign_goals, goal_spec
+from pegboard.world.goals import assign_goals, goal_spec, prerequisite_closure
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ class DecomposeMetrics:
     planning_s_per_scene_excluding_llm: float | None = None
     """Mean stage-D time per scene without LLM time (pair selection, world states, sanity checks)."""
     pair_selection_exact: float | None = None
-    """Share of scenes whose selected (male, female) set equals the task's goal pairs."""
+    """Share of scenes whose selected (male, female) set equals the task's goal pairs plus their prerequisites."""
     plan_equals_oracle: float | None = None
     """Share of correctly selected pairs whose plan has exactly the oracle's basic steps (as a multiset)."""
 
@@ -86,8 +86,9 @@ def summarize(results: Sequence[DecomposeResult], scenes: Sequence[Scene] | None
         for result in results:
             scene = by_id[result.scene_id]
             ids = associate(observations[result.scene_id], scene)
-            spec = goal_spec(scene)
-            # Identical parts are interchangeable: a selected pair meets a goal of its class (one-to-one).
+            # The goals plus the prerequisite pairs they need (an added hub mount is right, not spurious);
+            # identical parts are interchangeable: a selected pair meets a goal of its class (one-to-one).
+            spec = goal_spec(scene, prerequisite_closure(scene))
             chosen = {p.pair.id: (ids.get(p.pair.male, ""), ids.get(p.pair.female, "")) for p in result.pairs}
             met = assign_goals(list(chosen.values()), spec.goals, spec.catalogue, exact_only=spec.preassembled)
             exact += len(met) == len(spec.goals) == len(set(chosen.values()))
