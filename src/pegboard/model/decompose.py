@@ -49,6 +49,11 @@ class DecomposeResult(Artifact):
     mode: TaskMode
     llm: str = Field(description="backend/model that planned, e.g. embedded/gemma-3-270m-q4_k_m.")
     pairs: list[PairDecomposition]
+    added_pairs: list[str] = Field(
+        default_factory=list,
+        description="Ids of the pairs among `pairs` that the instruction did not ask for but that a requested pair "
+        "needs first (a prerequisite, e.g. mounting the loose hub gear a gear-on-gear pair goes onto).",
+    )
     planning_s_excluding_llm: float | None = Field(
         default=None, ge=0.0, description="Wall-clock seconds of stage D minus the time spent in LLM calls."
     )

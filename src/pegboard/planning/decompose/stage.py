@@ -23,7 +23,7 @@ from pegboard.planning.decompose.loop import (
     fallback_plan,
     generate_and_validate,
 )
-from pegboard.planning.decompose.pairs import parse_instruction, select_pairs
+from pegboard.planning.decompose.pairs import parse_instruction, select_pairs_detailed
 from pegboard.planning.decompose.sanity import PairContext
 from pegboard.planning.decompose.world_state import build_world_state
 from pegboard.world import State, perceived_kinds, perceived_state, simulate
@@ -74,7 +74,8 @@ def decompose_detailed(
     cfg = config or LoopConfig()
     backend = _with_cache(llm, cache) if llm is not None else None
     intent = parse_instruction(instruction, mode)
-    pairs = select_pairs(observation, instruction, mode=intent.mode)
+    selection = select_pairs_detailed(observation, instruction, mode=intent.mode)
+    pairs = list(selection.pairs)
     s0 = perceived_state(observation)
     kinds = perceived_kinds(observation)
     results: list[PairDecomposition] = []
@@ -94,6 +95,7 @@ def decompose_detailed(
         scene_id=observation.scene_id, instruction=instruction, mode=intent.mode,
         llm=f"{backend.name}/{backend.model}" if backend is not None else f"none/fallback-{cfg.fallback.value}",
         pairs=results,
+        added_pairs=[p.id for p in selection.added],
         planning_s_excluding_llm=round(max(0.0, elapsed - llm_time), 4),
     )
 
