@@ -147,6 +147,17 @@ def test_a_remove_that_moves_the_pairs_own_male_precedes_its_localize() -> None:
     assert removes(plan) == {("hole_1", "peg_2"), ("peg_2", "peg_1")} and ok
 
 
+def test_the_male_lying_on_its_own_female_is_lifted_off_by_its_pick() -> None:
+    # peg_1 on hole_1 beside peg_2, with a peg on it: no remove of the male itself, only of what covers it.
+    base = with_blockers(train_scene("train_var03"), ["peg_1"])
+    parts = [p.model_copy(update={"rests_on": "hole_1", "rest_relation": RestRelation.STACKED,
+                                  "pose": p.pose.model_copy(update={"z_m": 0.04})}) if p.id == "peg_1" else p
+             for p in base.parts]
+    scene = Scene.model_validate({**base.model_dump(), "parts": [p.model_dump() for p in parts]})
+    plan, ok = augmented_on_truth(scene, Flags(remove=True))
+    assert removes(plan) == {("hole_1", "peg_2"), ("peg_1", "xb1")} and ok
+
+
 class TestHeldMale:
     """The pair's own male starts in the gripper."""
 

@@ -1,9 +1,10 @@
 """Property tests of stage S over random scenes from the generator's whole space (issue 9).
 
 Scenes: :func:`pegboard.scenes.generator.generate_scene` with random specs (1-8 pairs, dependent or
-independent, every task mode, any variant and holding rate), optionally with up to three extra small pegs
+independent, every task mode, any variant and holding rate), optionally with up to four extra small pegs
 stacked on goal parts or on each other (chains and several blockers on one part, which the generator alone
-never makes). Perception is the oracle backend, so the perceived relations are exactly the true ones; each
+never makes), goal males moved onto other goal parts (chains across pairs) and a goal part of any role in the
+gripper. Perception is the oracle backend, so the perceived relations are exactly the true ones; each
 pair's input plan is its oracle local plan stripped to basic actions, or the stage-D canonical fallback.
 
 1. Every supportive need the truth has -- every link of the blocker chain above the pair's male and female,
@@ -49,7 +50,8 @@ LONG = settings(max_examples=400, deadline=None, database=None,
 
 @st.composite
 def scenes(draw: st.DrawFn) -> Scene:
-    """A generated scene, plus up to three extra blockers stacked on goal parts or on earlier extras."""
+    """A generated scene, then (each optional) up to two goal males moved onto other goal parts, a goal part
+    put in an empty gripper, and up to four extra small pegs stacked on goal parts or on earlier extras."""
     spec = SceneSpec(
         scene_id="prop",
         n_pairs=draw(st.integers(1, 8)),
@@ -63,22 +65,51 @@ def scenes(draw: st.DrawFn) -> Scene:
     except GenerationError:
         assume(False)
         raise
-    picks = draw(st.lists(st.integers(0, 1 << 16), max_size=3))
-    parts = list(scene.parts)
-    goal_parts = {pid for p in scene.goal_pairs for pid in (p.male, p.female)}
-    for k, pick in enumerate(picks, start=1):
-        lowers = [p for p in parts if (p.id in goal_parts or p.id.startswith("xb")) and not p.in_gripper
+    parts = {p.id: p for p in scene.parts}
+    goal_parts = [pid for p in scene.goal_pairs for pid in (p.male, p.female)]
+
+    def free(pid: str) -> bool:
+        part = parts[pid]
+        return (not part.in_gripper and part.rests_on is None and part.mounted_on is None
+                and part.kind in (PartKind.PEG, PartKind.GEAR) and not any(q.rests_on == pid for q in parts.values()))
+
+    def supports(pid: str) -> list[str]:
+        out = [pid]
+        while parts[out[-1]].rests_on is not None:
+            out.append(str(parts[out[-1]].rests_on))
+        return out
+
+    # Goal males moved onto other goal parts (chains across pairs, a male on its own female) ...
+    for mover, target in draw(st.lists(st.tuples(st.integers(0, 1 << 16), st.integers(0, 1 << 16)), max_size=2)):
+        males = [p.male for p in scene.goal_pairs if free(p.male)]
+        lowers = [pid for pid in goal_parts if parts[pid].kind is not PartKind.SHAFT and not parts[pid].in_gripper]
+        if not males or not lowers:
+            break
+        male, lower = males[mover % len(males)], lowers[target % len(lowers)]
+        if male not in supports(lower):
+            parts[male] = parts[male].model_copy(update={"rests_on": lower, "rest_relation": RestRelation.STACKED})
+    # ... a goal part of any role put in the empty gripper ...
+    hold = draw(st.none() | st.integers(0, 1 << 16))
+    holdable = [pid for pid in goal_parts if free(pid)]
+    if hold is not None and holdable and not any(p.in_gripper for p in parts.values()):
+        pid = holdable[hold % len(holdable)]
+        parts[pid] = parts[pid].model_copy(update={"in_gripper": True})
+    # ... and extra small pegs stacked on goal parts or on earlier extras.
+    extras = draw(st.lists(st.tuples(st.booleans(), st.integers(0, 1 << 16)), max_size=4))
+    for k, (on_last, pick) in enumerate(extras, start=1):
+        lowers = [p for p in parts.values() if (p.id in goal_parts or p.id.startswith("xb")) and not p.in_gripper
                   and p.kind in (PartKind.PEG, PartKind.GEAR, PartKind.HOLE)]
         if not lowers:
             break
-        lower = lowers[pick % len(lowers)]
+        # On the previous extra half the time, so chains three and four deep are common.
+        low = parts[f"xb{k - 1}"] if on_last and k > 1 else lowers[pick % len(lowers)]
         cat = CATALOGUE["peg_circle_S"]
-        pose = lower.pose.model_copy(update={"x_m": round(lower.pose.x_m + 0.005 * k, 4),
-                                             "z_m": round(lower.pose.z_m + 0.03 * k, 4)})
-        parts.append(Part(id=f"xb{k}", kind=cat.kind, shape=cat.shape, size=cat.size, catalogue_id=cat.id,
-                          nominal_mm=cat.nominal_mm, pose=pose, rests_on=lower.id,
-                          rest_relation=RestRelation.STACKED))
-    return Scene.model_validate({**scene.model_dump(), "parts": [p.model_dump() for p in parts]})
+        pose = low.pose.model_copy(update={"x_m": round(low.pose.x_m + 0.005 * k, 4),
+                                           "z_m": round(low.pose.z_m + 0.03 * k, 4)})
+        parts[f"xb{k}"] = Part(id=f"xb{k}", kind=cat.kind, shape=cat.shape, size=cat.size, catalogue_id=cat.id,
+                               nominal_mm=cat.nominal_mm, pose=pose, rests_on=low.id,
+                               rest_relation=RestRelation.STACKED)
+    return Scene.model_validate({**scene.model_dump(), "parts": [p.model_dump() for p in parts.values()]})
 
 
 @dataclass(frozen=True)
@@ -107,6 +138,8 @@ def truth_needs(scene: Scene, pair: Pair, picks_male: bool) -> Needs:
     while frontier:
         lower = frontier.pop()
         for upper in on_top.get(lower, []):
+            if (lower, upper) == (pair.female, pair.male):
+                continue  # the male lying on its own female: picking it is what moves it
             if (lower, upper) not in links:
                 links.append((lower, upper))
                 below[upper] = (*below[lower], upper)

@@ -11,7 +11,8 @@ extension that runs on the perceived state:
 - **align** goes between everything that preceded the insert and the insert (it needs ``holding(m)``).
 - **remove** is recursive: ``remove(x, blocker=b)`` needs ``clear(b)``, so every perceived part resting on b
   gets its own remove first, to any depth (several blockers on one part each get one; ``clear`` is guarded, so
-  x is clear only once all of them are gone). The removes on the pair's own parts precede ``v_peg`` (a remove
+  x is clear only once all of them are gone); the male lying on its own female needs none, its pick lifts it
+  off. The removes on the pair's own parts precede ``v_peg`` (a remove
   needs a free gripper, which the pick takes), and a remove precedes every localize of the blocker it moves
   (a remove consumes the blocker's ``localized``).
 - **release** goes at the root. A remove needs a free gripper, so with a perceived held part the removes get
@@ -164,6 +165,8 @@ def apply_edits(
     if flags.remove:
         for link in targets.blockers:
             lower, blocker = link
+            if link == (targets.female, male):
+                continue  # the male lying on its own female: its pick lifts it off (and clears the female)
             existing = next((n.id for n in g.nodes if n.action is ActionName.REMOVE and n.target == lower
                              and n.params.get("blocker") == blocker), None)
             remove_of[link] = existing or g.add(ActionName.REMOVE, lower, blocker=blocker)
