@@ -246,7 +246,8 @@ class GroundAction:
 
         This copies ``state``; a long dry run applies actions in place instead (:meth:`LiveState.apply`).
         """
-        return (state - self.delete) | self.add
+        # frozenset() of a frozenset is the same object (no copy); it keeps the result frozen for a plain set.
+        return frozenset((state - self.delete) | self.add)
 
 
 def ground(step: PlanStep, state: StateLike, kinds: dict[str, PartKind]) -> GroundAction:
@@ -339,8 +340,9 @@ class LiveState(AbstractSet[Token]):
     A frozen :data:`State` must be copied to apply an action, and :func:`ground` scans it for the held part, a
     part's support and the coverers of a part. A LiveState applies an action in place and keeps those three
     lookups indexed, so one step costs O(size of its effects) rather than O(size of the state). It is a
-    read-only :class:`~collections.abc.Set` of tokens (``in``, ``<=``, iteration), so :meth:`GroundAction.missing`
-    and goal tests read it like a frozen state; :meth:`freeze` returns one.
+    :class:`~collections.abc.Set` of tokens (``in``, ``<=``, iteration; changed only by :meth:`apply` and
+    :meth:`revert`), so :meth:`GroundAction.missing` and goal tests read it like a frozen state; :meth:`freeze`
+    returns one.
     """
 
     __slots__ = ("_tokens", "_held", "_supports", "_coverers")
