@@ -10,11 +10,16 @@
    Perception names instances its own way: the oracle plans are translated to instance ids, and the merged
    plan back to scene ids, through the evaluation's association.
 
+4. Supportive coverage (``--coverage``): per goal pair, the supportive needs the truth gives it (every link of the
+   blocker chain above its male and female, a held part in its way, a misaligned female), and whether stage S
+   covers each with an edit, or leaves it uncovered but says so in a ``FAIL:`` line of its report, or leaves
+   it uncovered silently; under the stand-in perception (the system's) and the oracle perception.
+
 Table V carries the argmax rule's row (JS-Trans's simplest replacement) on the same samples.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_jstrans.py [--ablation] [--json out.json]
+    .venv/bin/python benchmarks/bench_jstrans.py [--ablation] [--coverage] [--suite NAME] [--json out.json]
 """
 
 from __future__ import annotations
@@ -26,12 +31,13 @@ import sys
 import time
 
 from pegboard.evaluation.association import associate, translate_local_plan, translate_step
-from pegboard.model import BASIC_ACTIONS, LocalPlan
+from pegboard.model import BASIC_ACTIONS, ActionName, LocalPlan, Observation, Pair, Scene
+from pegboard.perception import oracle_observation
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.augment.commands import PAPER_TABLE_V_S0
 from pegboard.planning.augment.features import FeatureKind
 from pegboard.planning.augment.network import load_shipped
-from pegboard.planning.augment.pipeline import augment
+from pegboard.planning.augment.pipeline import augment, augment_with_report
 from pegboard.planning.augment.training import TrainConfig, evaluate, train
 from pegboard.planning.topo import ABLATIONS, merge
 from pegboard.provenance import manifest
@@ -39,6 +45,8 @@ from pegboard.scenes import load_suite
 from pegboard.world.checker import dry_run
 from pegboard.world.oracle import local_plan
 from pegboard.world.perceived import perceived_kinds, perceived_state
+from pegboard.world.state import initial_state
+from pegboard.world.tokens import tok
 
 PERCEPTION_SEED = 0
 
@@ -92,20 +100,88 @@ def stages_s_and_t(suite: str = "bench100", variant: str = "T0") -> dict[str, ob
     }
 
 
+def true_needs(scene: Scene, pair: Pair, picks_male: bool) -> list[tuple[str, str]]:
+    """The supportive needs the truth gives a pair, as (kind, step that covers it, in scene ids): a remove per
+    link of the blocker chain above its male and female (not the male lying on its own female: its pick lifts
+    it off), a release of a held part in its way (the pair's own male only when the pair needs the gripper
+    first or its plan picks it again), an align of a misaligned female."""
+    on_top: dict[str, list[str]] = {}
+    for part in scene.parts:
+        if part.rests_on:
+            on_top.setdefault(part.rests_on, []).append(part.id)
+    links: list[tuple[str, str]] = []
+    frontier = [pair.male, pair.female]
+    while frontier:
+        lower = frontier.pop(0)
+        for upper in sorted(on_top.get(lower, [])):
+            if (lower, upper) != (pair.female, pair.male) and (lower, upper) not in links:
+                links.append((lower, upper))
+                frontier.append(upper)
+    needs = [("remove", f"remove({lower}, blocker={upper})") for lower, upper in links]
+    held = scene.held_part
+    if held is not None and (held != pair.male or links or picks_male):
+        needs.append(("release", f"release({held})"))
+    if tok("misaligned", pair.female) in initial_state(scene):
+        needs.append(("align", f"align({pair.female})"))
+    return needs
+
+
+def supportive_coverage(suite: str, perception: str) -> dict[str, object]:
+    """How stage S (shipped JS-Trans) covers each true supportive need of every goal pair of a suite, on each
+    pair's oracle plan stripped to basic actions (see the module docstring, item 4)."""
+    model = load_shipped()
+    counts = {"pairs": 0, "pairs_with_need": 0, "pairs_uncovered": 0, "pairs_uncovered_reported": 0,
+              "pairs_uncovered_silent": 0, "pairs_lost_by_perception": 0}
+    by_kind: dict[str, dict[str, int]] = {}
+    silent: list[str] = []
+    for scene in load_suite(suite).scenes:
+        obs: Observation = (oracle_observation(scene) if perception == "oracle"
+                            else NoisyTruthPerception(seed=PERCEPTION_SEED).observe(scene))
+        to_scene = associate(obs, scene)
+        to_instance = {part: inst for inst, part in to_scene.items()}
+        kept = [p for p in scene.goal_pairs if p.male in to_instance and p.female in to_instance]
+        counts["pairs"] += len(scene.goal_pairs)
+        counts["pairs_lost_by_perception"] += len(scene.goal_pairs) - len(kept)
+        plans = [translate_local_plan(basic_only(local_plan(scene, p)), to_instance) for p in kept]
+        augmented, report = augment_with_report(plans, obs, model)
+        for pair, before, after in zip(kept, plans, augmented, strict=True):
+            steps = [translate_step(n, to_scene).describe() for n in after.nodes]
+            picks = any(n.action is ActionName.PICK and n.target == to_instance[pair.male] for n in before.nodes)
+            needs = true_needs(scene, pair, picks)
+            fail = [line for line in report.fail if f": {pair.id} " in line]
+            missed = [(kind, step) for kind, step in needs if step not in steps]
+            for kind, step in needs:
+                row = by_kind.setdefault(kind, {"needs": 0, "edit": 0, "uncovered": 0})
+                row["needs"] += 1
+                row["edit" if step in steps else "uncovered"] += 1
+            counts["pairs_with_need"] += bool(needs)
+            if missed:
+                counts["pairs_uncovered"] += 1
+                counts["pairs_uncovered_reported" if fail else "pairs_uncovered_silent"] += 1
+                if not fail:
+                    silent.append(f"{scene.id}/{pair.id}: " + ", ".join(step for _, step in missed))
+    return {"suite": suite, "perception": perception, **counts, "by_need": by_kind, "silent": silent}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run and print the three reports (and optionally write JSON)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ablation", action="store_true", help="also train and evaluate A3.2 (logit features)")
+    parser.add_argument("--coverage", action="store_true", help="also report supportive-need coverage")
+    parser.add_argument("--suite", type=str, default="bench100", help="suite for Table V, S+T and coverage")
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
+    config = {"suite": args.suite, "ablation": args.ablation, "coverage": args.coverage}
     out: dict[str, object] = {
-        "manifest": manifest({"suite": "bench100", "ablation": args.ablation}, {"perception": PERCEPTION_SEED}),
-        "table_v_s0": evaluate(load_shipped()), "paper_s0": PAPER_TABLE_V_S0,
+        "manifest": manifest(config, {"perception": PERCEPTION_SEED}),
+        "table_v_s0": evaluate(load_shipped(), args.suite), "paper_s0": PAPER_TABLE_V_S0,
     }
     if args.ablation:
-        out["table_v_s2_logits"] = evaluate(train(TrainConfig(feature_kind=FeatureKind.LOGITS)))
-    out["stages_s_t"] = {variant: stages_s_and_t(variant=variant) for variant in ABLATIONS}
+        out["table_v_s2_logits"] = evaluate(train(TrainConfig(feature_kind=FeatureKind.LOGITS)), args.suite)
+    out["stages_s_t"] = {variant: stages_s_and_t(args.suite, variant) for variant in ABLATIONS}
+    if args.coverage:
+        out["coverage"] = {p: supportive_coverage(args.suite, p) for p in ("standin", "oracle")}
     json.dump(out, sys.stdout, indent=1)
     sys.stdout.write("\n")
     if args.json:

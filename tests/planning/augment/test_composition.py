@@ -246,3 +246,17 @@ def test_the_report_names_an_uncovered_blocker_and_nothing_when_all_is_covered()
     # Without the remove, the report carries the insert's missing clear(hole_1) in Table II's words.
     lines = uncovered_needs(plan, plan, obs)
     assert lines == ["FAIL: Insert preconditions unmet: p1 insert(peg_1, into=hole_1) missing clear(hole_1)"]
+
+
+def test_a_perceived_blocker_on_a_part_seen_visible_is_reported_when_left_in_place() -> None:
+    # Perception believes peg_2 rests on hole_1 but also that hole_1 is visible: the dry run on the perceived
+    # state sees hole_1 clear, so only the explicit blocker check can say the remove is missing.
+    scene = train_scene("train_var03")
+    obs = oracle_observation(scene)
+    hole = obs.instance("hole_1")
+    seen_visible = hole.model_copy(update={"groups": {**hole.groups, "visibility": {"visible": 1.0, "occluded": 0.0}}})
+    obs = obs.model_copy(update={"instances": [seen_visible if i.id == "hole_1" else i for i in obs.instances]})
+    plan = basic(local_plan(scene, scene.goal_pairs[0]))
+    (out,), report = augment_argmax_rule_with_report([plan], obs)
+    assert removes(out) == set()  # the rule reads visibility, which says nothing is in the way
+    assert report.fail == ["FAIL: Blocker left in place: p1 on(peg_2,hole_1) is perceived and no remove clears it"]

@@ -9,7 +9,7 @@ from enum import Enum
 
 import numpy as np
 
-from pegboard.model import SUPPORTIVE_ACTIONS, Category, LocalPlan, Observation, PartKind
+from pegboard.model import SUPPORTIVE_ACTIONS, ActionName, Category, LocalPlan, Observation, PartKind
 from pegboard.planning.augment.edits import (
     AugmentError,
     EditTargets,
@@ -130,6 +130,7 @@ SUPPORTIVE_TOKEN_KEYS: frozenset[str] = frozenset(
 """Token keys a supportive action makes true (``gripper_free``, ``clear``, ``aligned``), from the action table:
 a step missing one of these is a supportive need the stage left uncovered."""
 FAIL_UNANCHORED = "FAIL: No insert to anchor supportive actions on"
+FAIL_BLOCKER_LEFT = "FAIL: Blocker left in place"
 
 
 @dataclass(frozen=True)
@@ -144,7 +145,7 @@ class PairReport:
     dropped: tuple[str, ...] = ()
     """Stale or duplicate supportive steps of the input plan that were pruned, described."""
     fail: tuple[str, ...] = ()
-    """``FAIL:`` lines (see :func:`uncovered_needs`)."""
+    """``FAIL:`` lines (see :func:`uncovered_needs` and :func:`blockers_left`)."""
 
 
 @dataclass(frozen=True)
@@ -196,8 +197,20 @@ def uncovered_needs(
     return lines
 
 
+def blockers_left(plan: LocalPlan, targets: EditTargets) -> list[str]:
+    """``FAIL:`` lines for perceived relations in the blocker chain above the pair's parts that no remove of the
+    plan clears (the male lying on its own female excepted: its pick lifts it off). The dry run cannot see
+    these when perception also reports the lower part visible (``on`` and ``clear`` both believed)."""
+    removed = {(n.target, n.params.get("blocker")) for n in plan.nodes if n.action is ActionName.REMOVE}
+    return [
+        f"{FAIL_BLOCKER_LEFT}: {plan.pair_id} on({blocker},{lower}) is perceived and no remove clears it"
+        for lower, blocker in targets.blockers
+        if (lower, blocker) not in removed and (lower, blocker) != (targets.female, targets.male)
+    ]
+
+
 def _report(
-    before: LocalPlan, after: LocalPlan, observation: Observation, flags: Flags,
+    before: LocalPlan, after: LocalPlan, observation: Observation, flags: Flags, targets: EditTargets,
     perceived: tuple[State, dict[str, PartKind]],
 ) -> PairReport:
     old, new = _described(before), _described(after)
@@ -206,7 +219,7 @@ def _report(
         flags=flags,
         added=tuple(new[i] for i in after.supportive_added if i in new and i not in old),
         dropped=tuple(d for i, d in old.items() if i not in new),
-        fail=tuple(uncovered_needs(before, after, observation, perceived=perceived)),
+        fail=(*uncovered_needs(before, after, observation, perceived=perceived), *blockers_left(after, targets)),
     )
 
 
@@ -254,8 +267,9 @@ def _augment_all(
             augmented, report = _unanchored(plan, observation)
         else:
             f = next(flags)
-            augmented = edit_plan(plan, observation, f, edit_targets(observation, *end, held, state=perceived[0]))
-            report = _report(plan, augmented, observation, f, perceived)
+            targets = edit_targets(observation, *end, held, state=perceived[0])
+            augmented = edit_plan(plan, observation, f, targets)
+            report = _report(plan, augmented, observation, f, targets, perceived)
         for line in report.fail:
             LOG.warning("stage S: %s", line)
         out.append(augmented)
@@ -267,7 +281,8 @@ def augment_with_report(
     local_plans: Sequence[LocalPlan], observation: Observation, model: JSTransModel | None = None
 ) -> tuple[list[LocalPlan], AugmentReport]:
     """Stage S (``model`` defaults to the shipped checkpoint) and its report, whose ``FAIL:`` lines name every
-    supportive need the augmented plans leave uncovered on the perceived state (:func:`uncovered_needs`).
+    supportive need the augmented plans leave uncovered on the perceived state (:func:`uncovered_needs`,
+    :func:`blockers_left`).
 
     All pairs of the observation go through the mapper as one batch (same result as one at a time)."""
     if model is None:
