@@ -179,6 +179,19 @@ class TestHeldMale:
                 assert order.index("release(peg_1)") < order.index("remove(hole_1, blocker=peg_2)")
                 assert order.index("release(peg_1)") < order.index("localize(peg_1)") < order.index("pick(peg_1)")
 
+    def test_the_re_pick_precedes_an_align_the_plan_already_has(self) -> None:
+        base = _hexagon_pair()
+        pair = base.goal_pairs[0]
+        scene = with_blockers(with_male_held(base), [pair.female])
+        plan = LocalPlan(pair_id=pair.id, nodes=[
+            PlanStep(id="v1", action=ActionName.LOCALIZE, target=pair.female),
+            PlanStep(id="v2", action=ActionName.ALIGN, target=pair.female),
+            PlanStep(id="v3", action=ActionName.INSERT, target=pair.male, params={"into": pair.female}),
+        ])
+        out, ok = augmented_on_truth(scene, Flags(remove=True), plan)
+        order = [n.describe() for n in out.topological_order()]
+        assert ok and order.index(f"pick({pair.male})") < order.index(f"align({pair.female})"), order
+
     def test_a_plan_that_picks_the_held_male_is_completed_by_the_release(self) -> None:
         # The stage-D fallback always picks the male; the release flag then releases it and the plan's own
         # localize and pick follow (release consumes localized(m)).

@@ -97,13 +97,6 @@ def blocker_chain(roots: Sequence[str], resting: Sequence[Link]) -> tuple[Link, 
     return tuple(out)
 
 
-def _has(nodes: Sequence[PlanStep], action: ActionName, target: str, **params: str) -> bool:
-    return any(
-        n.action is action and n.target == target and all(n.params.get(k) == v for k, v in params.items())
-        for n in nodes
-    )
-
-
 @dataclass
 class _Graph:
     """A plan's nodes and explicit edges while edits are applied, with fresh-id bookkeeping."""
@@ -155,8 +148,9 @@ def apply_edits(
     v_hole = insert.id
     pick = next((n.id for n in g.nodes if n.action is ActionName.PICK and n.target == male), None)
 
-    align: str | None = None
-    if flags.align and not _has(g.nodes, ActionName.ALIGN, targets.female):
+    # An align the plan already has counts as the align (a re-picked male must still precede it).
+    align = next(iter(g.ids(ActionName.ALIGN, targets.female)), None)
+    if flags.align and align is None:
         align = g.add(ActionName.ALIGN, targets.female)
         g.edges = [(u, align) if v == v_hole else (u, v) for u, v in g.edges] + [(align, v_hole)]
 
@@ -181,7 +175,7 @@ def apply_edits(
     needs_gripper = any(n.action is ActionName.REMOVE for n in g.nodes)
 
     held = targets.held
-    release = held is not None and not _has(g.nodes, ActionName.RELEASE, held)
+    release = held is not None and not g.ids(ActionName.RELEASE, held)
     if held == male:
         # The pair's own male: keep it in hand unless something needs the gripper before the insert.
         release = release and (needs_gripper or (flags.release and pick is not None))
