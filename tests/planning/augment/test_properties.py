@@ -97,12 +97,12 @@ def scenes(draw: st.DrawFn) -> Scene:
     # ... and extra small pegs stacked on goal parts or on earlier extras.
     extras = draw(st.lists(st.tuples(st.booleans(), st.integers(0, 1 << 16)), max_size=4))
     for k, (on_last, pick) in enumerate(extras, start=1):
-        lowers = [p for p in parts.values() if (p.id in goal_parts or p.id.startswith("xb")) and not p.in_gripper
-                  and p.kind in (PartKind.PEG, PartKind.GEAR, PartKind.HOLE)]
-        if not lowers:
+        bases = [p for p in parts.values() if (p.id in goal_parts or p.id.startswith("xb")) and not p.in_gripper
+                 and p.kind in (PartKind.PEG, PartKind.GEAR, PartKind.HOLE)]
+        if not bases:
             break
         # On the previous extra half the time, so chains three and four deep are common.
-        low = parts[f"xb{k - 1}"] if on_last and k > 1 else lowers[pick % len(lowers)]
+        low = parts[f"xb{k - 1}"] if on_last and k > 1 else bases[pick % len(bases)]
         cat = CATALOGUE["peg_circle_S"]
         pose = low.pose.model_copy(update={"x_m": round(low.pose.x_m + 0.005 * k, 4),
                                            "z_m": round(low.pose.z_m + 0.03 * k, 4)})
