@@ -18,7 +18,6 @@ from pegboard.planning.augment import EditTargets, Flags, apply_edits
 from pegboard.planning.augment.edits import blocker_chain, prune_redundant
 from pegboard.planning.augment.pipeline import (
     augment_argmax_rule_with_report,
-    blockers_left,
     edit_plan,
     edit_targets,
     uncovered_needs,
@@ -274,18 +273,3 @@ def test_a_perceived_blocker_on_a_part_seen_visible_is_reported_when_left_in_pla
     (out,), report = augment_argmax_rule_with_report([plan], obs)
     assert removes(out) == set()  # the rule reads visibility, which says nothing is in the way
     assert report.fail == ["FAIL: Blocker left in place: p1 on(peg_2,hole_1) is perceived and no remove clears it"]
-
-
-def test_a_blocker_perceived_as_a_part_no_remove_can_move_gets_no_remove_but_a_fail_line() -> None:
-    targets = EditTargets("peg_1", "hole_1", None, resting=(("hole_1", "shaft_3"), ("shaft_3", "peg_4")),
-                          unmovable=frozenset({"shaft_3"}))
-    plan = LocalPlan(pair_id="p1", nodes=[
-        PlanStep(id="v1", action=ActionName.LOCALIZE, target="peg_1"),
-        PlanStep(id="v2", action=ActionName.PICK, target="peg_1"),
-        PlanStep(id="v3", action=ActionName.INSERT, target="peg_1", params={"into": "hole_1"}),
-    ])
-    nodes, _, _ = apply_edits(plan, Flags(remove=True), targets)
-    out = plan.model_copy(update={"nodes": nodes})
-    assert removes(out) == {("shaft_3", "peg_4")}
-    assert blockers_left(out, targets) == [
-        "FAIL: Blocker left in place: p1 on(shaft_3,hole_1) is perceived and no remove clears it"]

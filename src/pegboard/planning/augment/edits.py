@@ -72,9 +72,6 @@ class EditTargets:
     held: str | None
     resting: tuple[Link, ...] = ()
     """Every perceived (lower, blocker) relation of the observation, not only those on the pair's parts."""
-    unmovable: frozenset[str] = frozenset()
-    """Parts perceived as a kind that a remove cannot move (its blocker role's kinds, from the action table):
-    a relation with such a blocker gets no remove (it could not ground); the report names it."""
 
     @property
     def blockers(self) -> tuple[Link, ...]:
@@ -164,8 +161,6 @@ def apply_edits(
             lower, blocker = link
             if link == (targets.female, male):
                 continue  # the male lying on its own female: its pick lifts it off (and clears the female)
-            if blocker in targets.unmovable:
-                continue
             existing = next((n.id for n in g.nodes if n.action is ActionName.REMOVE and n.target == lower
                              and n.params.get("blocker") == blocker), None)
             remove_of[link] = existing or g.add(ActionName.REMOVE, lower, blocker=blocker)

@@ -71,9 +71,7 @@ def edit_targets(
         held = held_part(observation, state)
     assert not isinstance(held, _Lookup)
     resting = tuple(sorted((t.args[1], t.args[0]) for t in state if t.key == "on"))
-    movable = ACTION_TABLE[ActionName.REMOVE].role("b").kinds
-    unmovable = frozenset(b for _, b in resting if perceived_part(observation.instance(b)).kind not in movable)
-    return EditTargets(male=male, female=female, held=held, resting=resting, unmovable=unmovable)
+    return EditTargets(male=male, female=female, held=held, resting=resting)
 
 
 def suppress_align(observation: Observation, female: str) -> bool:
