@@ -103,6 +103,15 @@ class Variant(str, Enum):
     """A gear must be mounted on a gear that another goal pair mounts first."""
     CROSS_HOLDING = "cross_holding"
     """The gripper starts holding the male part of a goal pair while other pairs need it free."""
+    MULTI_BLOCKER = "multi_blocker"
+    """Two or more parts rest on one part (the stress suite): removing one leaves the part blocked."""
+    DEEP_STACKING = "deep_stacking"
+    """A stacking chain three or more parts deep (a part on a part on a pair's part), as in the stress suite."""
+    IDENTICAL_PARTS = "identical_parts"
+    """Two pairs share a male's or a female's catalogue id, or a spare part is identical to a pair's male: such
+    parts are interchangeable."""
+    PREREQUISITE_PAIR = "prerequisite_pair"
+    """A selected pair can only be assembled after an unselected pair (a gear onto a hub gear not yet mounted)."""
 
 
 class Part(StrictModel):

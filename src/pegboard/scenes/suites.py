@@ -14,6 +14,7 @@ from pathlib import Path
 
 from pegboard.model import Dependency, PairType, Scene, Suite, TaskMode, Variant
 from pegboard.scenes.generator import SceneSpec, generate_scene
+from pegboard.scenes.stress import stress_scenes
 
 BENCH100_SEED = 20260
 TRAIN_SEED = 7100
@@ -22,6 +23,8 @@ DEV_SEED = 4404
 """The dev suite: for prompt work, TOPO extensions and skill debugging (never bench100 or the trial suites)."""
 HOLDOUT_SEED = 5917
 """The held-out execution suite, drawn before any further tuning; report on it, never debug on it."""
+STRESS_SEED = 9119
+"""The stress reporting suite (:mod:`pegboard.scenes.stress`): hard cases by class; report on it, never tune on it."""
 S0_REF_ID = "S0_ref"
 
 
@@ -146,11 +149,12 @@ SUITES: dict[str, tuple[int, Callable[[int], list[Scene]]]] = {
     "dev": (DEV_SEED, _dev),
     "trials60": (TRIALS_SEED, _trials60),
     "holdout30": (HOLDOUT_SEED, _holdout30),
+    "stress": (STRESS_SEED, stress_scenes),
     "s0_ref": (0, lambda _seed: [s0_ref()]),
 }
 """Suite name -> (seed, scene factory)."""
 
-FROZEN_SUITES = ("bench100", "trials60", "holdout30")
+FROZEN_SUITES = ("bench100", "trials60", "holdout30", "stress")
 """Reporting suites: never choose prompts, thresholds, examples or skill fixes by looking at them."""
 TUNING_SUITES = ("train", "dev")
 """What may be used to train, tune and debug."""
