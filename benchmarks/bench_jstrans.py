@@ -43,7 +43,7 @@ from pegboard.planning.topo import ABLATIONS, merge
 from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
 from pegboard.world.checker import dry_run
-from pegboard.world.oracle import local_plan
+from pegboard.world.oracle import OracleError, local_plan
 from pegboard.world.perceived import perceived_kinds, perceived_state
 from pegboard.world.state import initial_state
 from pegboard.world.tokens import tok
@@ -131,7 +131,7 @@ def supportive_coverage(suite: str, perception: str) -> dict[str, object]:
     pair's oracle plan stripped to basic actions (see the module docstring, item 4)."""
     model = load_shipped()
     counts = {"pairs": 0, "pairs_with_need": 0, "pairs_uncovered": 0, "pairs_uncovered_reported": 0,
-              "pairs_uncovered_silent": 0, "pairs_lost_by_perception": 0}
+              "pairs_uncovered_silent": 0, "pairs_lost_by_perception": 0, "pairs_without_oracle_plan": 0}
     by_kind: dict[str, dict[str, int]] = {}
     silent: list[str] = []
     for scene in load_suite(suite).scenes:
@@ -142,7 +142,14 @@ def supportive_coverage(suite: str, perception: str) -> dict[str, object]:
         kept = [p for p in scene.goal_pairs if p.male in to_instance and p.female in to_instance]
         counts["pairs"] += len(scene.goal_pairs)
         counts["pairs_lost_by_perception"] += len(scene.goal_pairs) - len(kept)
-        plans = [translate_local_plan(basic_only(local_plan(scene, p)), to_instance) for p in kept]
+        oracle: dict[str, LocalPlan] = {}
+        for pair in kept:
+            try:
+                oracle[pair.id] = local_plan(scene, pair)
+            except OracleError:
+                counts["pairs_without_oracle_plan"] += 1
+        kept = [p for p in kept if p.id in oracle]
+        plans = [translate_local_plan(basic_only(oracle[p.id]), to_instance) for p in kept]
         augmented, report = augment_with_report(plans, obs, model)
         for pair, before, after in zip(kept, plans, augmented, strict=True):
             steps = [translate_step(n, to_scene).describe() for n in after.nodes]
