@@ -12,15 +12,16 @@ extension that runs on the perceived state:
 - **remove** is recursive: ``remove(x, blocker=b)`` needs ``clear(b)``, so every perceived part resting on b
   gets its own remove first, to any depth (several blockers on one part each get one; ``clear`` is guarded, so
   x is clear only once all of them are gone); the male lying on its own female needs none, its pick lifts it
-  off. The removes on the pair's own parts precede ``v_peg`` (a remove
-  needs a free gripper, which the pick takes), and a remove precedes every localize of the blocker it moves
-  (a remove consumes the blocker's ``localized``).
+  off. The removes on the pair's own parts precede ``v_peg`` (a remove needs a free gripper, which the pick
+  takes), and a remove precedes every localize of the blocker it moves (a remove consumes the blocker's
+  ``localized``).
 - **release** goes at the root. A remove needs a free gripper, so with a perceived held part the removes get
-  its release even when the release flag did not fire. The pair's *own* held male is released only when it must
-  be (the plan picks it again, or the pair's removes need the gripper); otherwise the pair inserts it directly
-  and the flag is ignored. A released part's pose is consumed, so its re-pick gets a fresh localize, and when
-  the plan never picked the male a localize + pick of it are added after the release and the removes, before
-  the align and the insert.
+  its release even when the release flag did not fire. The pair's *own* held male is released only when the
+  pair's removes need the gripper, or when the flag fires and the plan picks the male again; otherwise it stays
+  in hand (the pair inserts it directly, and align needs it held). A released part's pose is consumed, so its
+  re-pick gets a fresh localize, and when the plan never picked the male a localize + pick of it are added
+  after the release and the removes, before the align and the insert. A plan that picks a held male while no
+  flag fires is left as it is: the stage's report names the pick's missing ``gripper_free``.
 
 After the edits, :func:`prune_redundant` drops stale and duplicate supportive steps: a remove whose
 ``on(b,x)`` relation is not perceived, a second remove of the same relation, and a release of a part beyond
