@@ -337,3 +337,38 @@ def test_oracle_on_stacked_scenes_is_executable_minimal_and_its_bound_admissible
 def test_order_and_names_do_not_matter_on_stacked_scenes() -> None:
     for k, scene in enumerate(hand_scenes().values()):
         _order_and_names_do_not_matter(scene, k)
+
+
+def _with_independent_pairs(name: str, parts: list[Part], pairs: list[tuple[str, str, PairType]], n: int) -> Scene:
+    """The scene plus ``n`` plain circle peg-in-hole pairs, whose interleavings make A*'s plateaus wide."""
+    extra = [_part(f"xp{k}", "peg_circle_L") for k in range(n)] + [_part(f"xh{k}", "hole_circle_L") for k in range(n)]
+    return _scene(name, parts + extra, pairs + [(f"xp{k}", f"xh{k}", PEG) for k in range(n)])
+
+
+def tight_scenes() -> dict[str, Scene]:
+    """Scenes where a loose bound sent A* through every interleaving of the other pairs (seconds to minutes)."""
+    return {
+        # The gripper holds a goal male whose hole is blocked: it must be released, localized and picked again.
+        "held_male_blocked_female": _with_independent_pairs("held_male_blocked_female", [
+            _part("peg", "peg_circle_M", held=True), _part("hole", "hole_circle_M"),
+            _part("b1", "gear_spur_L", on="hole"),
+        ], [("peg", "hole", PEG)], 5),
+        # The gripper holds a spur gear whose hub gear is still loose: the hub must be mounted first.
+        "held_male_loose_hub": _with_independent_pairs("held_male_loose_hub", [
+            _part("spur", "gear_spur_S", held=True), _part("hub", "gear_hub_M"), _part("shaft", "shaft_M"),
+        ], [("spur", "hub", PairType.GEAR_ON_GEAR)], 5),
+        # Only the gear-on-gear pair is asked for: the loose hub goes onto a shaft no goal names, and that shaft
+        # must be localized for the insert.
+        "loose_hub_unnamed_shaft": _with_independent_pairs("loose_hub_unnamed_shaft", [
+            _part("spur", "gear_spur_S"), _part("hub", "gear_hub_M"), _part("shaft", "shaft_M"),
+        ], [("spur", "hub", PairType.GEAR_ON_GEAR)], 5),
+    }
+
+
+@pytest.mark.parametrize("name", sorted(tight_scenes()))
+def test_oracle_bound_is_tight_where_a_held_male_or_a_loose_hub_needs_extra_steps(name: str) -> None:
+    scene = tight_scenes()[name]
+    s0 = initial_state(scene)
+    steps = search_exact(scene, scene.goal_pairs, max_expansions=2_000)
+    assert dry_run(scene, steps).executable
+    assert lower_bound(s0, scene.goal_pairs) == len(steps)

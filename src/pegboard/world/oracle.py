@@ -149,8 +149,10 @@ def lower_bound(state: State, goals: Sequence[Pair]) -> int:
 
     Counts, for unmet goals: one insert each; one pick per male not in the gripper; one localize per part that
     must be localized (a male to pick, a female to insert into, and again for a female that is itself an
-    unmet male, since picking consumes its pose); one align per misaligned female; one action per blocker
-    that no counted pick will move; one release if the gripper holds a part no unmet goal inserts.
+    unmet male, since picking consumes its pose, and one for what a loose female is mounted on unless a
+    fitting one is fixed and localized); one align per misaligned female; one action per blocker
+    that no counted pick will move; one release if the gripper holds a part no unmet goal inserts, and a
+    release, localize and pick again if it holds a goal male whose female needs the gripper first.
 
     Under the guarded ``clear`` every part resting on a part that must be clear has to move, and each such
     move is its own action, so counting one per blocker stays admissible with several blockers on one part.
@@ -164,6 +166,7 @@ def lower_bound(state: State, goals: Sequence[Pair]) -> int:
     misaligned: set[str] = set()
     resting_on: dict[str, list[str]] = {}
     holding: list[str] = []
+    fits_into: dict[str, list[str]] = {}
     for t in state:
         key = t.key
         if key == "inserted":
@@ -181,6 +184,8 @@ def lower_bound(state: State, goals: Sequence[Pair]) -> int:
             resting_on.setdefault(t.args[1], []).append(t.args[0])
         elif key == "holding":
             holding.append(t.args[0])
+        elif key == "fits":
+            fits_into.setdefault(t.args[0], []).append(t.args[1])
     unmet = [p for p in goals if (p.male, p.female) not in inserted]
     if not unmet:
         return 0
@@ -208,6 +213,16 @@ def lower_bound(state: State, goals: Sequence[Pair]) -> int:
         if (is_male and part != held) or is_female:
             need_clear.append(part)
     count += sum(1 for p in unmet if p.female in misaligned)
+    # An implied female is mounted on some female f' that fits it and must be localized at that insert. f' is
+    # not taken already (inserts are permanent), no goal female (that goal would be lost) and no goal male
+    # (its own insert consumes its pose), so unless some such f' is fixed and localized already, that
+    # localize is one more action nothing above counts; with no such f' at all the goal is out of reach.
+    for part in implied:
+        mounts = [f for f in fits_into.get(part, ()) if f not in occupied and f not in females]
+        if not mounts:
+            return DEAD_END
+        if not any(f in fixed and f in localized for f in mounts):
+            count += 1
     seen = set(need_clear)
     queue = deque(need_clear)
     while queue:
@@ -220,6 +235,14 @@ def lower_bound(state: State, goals: Sequence[Pair]) -> int:
                 queue.append(upper)
     if held is not None and held not in males:
         count += 1
+    elif held is not None and held not in implied:
+        # A held goal male whose female still needs the gripper before the insert (a loose female to mount,
+        # or a blocker on it to move: both pick or remove, which need gripper_free) must be released first,
+        # and then localized again (release consumes its pose) and picked again: three actions nothing
+        # above counts, since a held male is counted with neither a pick nor a localize.
+        female = next(p.female for p in unmet if p.male == held)
+        if female not in fixed or resting_on.get(female):
+            count += 3
     return count
 
 
