@@ -67,7 +67,7 @@ LOG = logging.getLogger("bench_checker")
 
 SIZES = (50, 100, 200)
 TILE_PAIRS = 4
-REPEATS = 3
+REPEATS = 5
 BASE_SEED = 5150
 SHUFFLE_SEED = 7
 
