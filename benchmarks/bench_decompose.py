@@ -7,9 +7,10 @@ rerunning after an interruption continues, and rerunning a finished run replays 
     .venv/bin/python benchmarks/bench_decompose.py --replay   # no model needed once the cache is filled
     .venv/bin/python benchmarks/bench_decompose.py --write-coverage [--prune]
 
-``--write-coverage`` replays every scene of the suite from the committed cache (perception seed 0) and writes
-the ids of the scenes it covers completely to ``COVERAGE.json`` beside the entries (the committed-cache test
-replays exactly those); ``--prune`` also deletes entries no covered scene uses (stale prompts).
+``--write-coverage`` replays every scene of each suite named in ``--suite`` (comma-separated, e.g.
+``bench100,stress``) from the committed cache (perception seed 0) and writes the ids of the scenes it covers
+completely, per suite, to ``COVERAGE.json`` beside the entries (the committed-cache test replays the bench100
+ones); ``--prune`` also deletes entries no covered scene of those suites uses (stale prompts).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pegboard.model.decompose import DecomposeResult
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.decompose.commands import run_suite
 from pegboard.planning.decompose.stage import decompose_detailed
+from pegboard.planning.decompose.pairs import PairSelectionError
 from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
 
@@ -90,28 +92,34 @@ class _RecordingCache(ResponseCache):
         return hit
 
 
-def write_coverage(suite: str, cache_dir: Path, profile: str, seed: int, *, prune: bool) -> None:
-    """Replay the suite from ``cache_dir``; write the fully covered scene ids; optionally prune unused entries."""
+def write_coverage(suites: str, cache_dir: Path, profile: str, seed: int, *, prune: bool) -> None:
+    """Replay each suite (comma-separated names) from ``cache_dir``; write the fully covered scene ids per suite;
+    optionally prune the entries none of them uses."""
     cache = _RecordingCache(cache_dir)
     llm = CachedBackend(EmbeddedLlama(), cache, mode=CacheMode.REPLAY)
     perception = NoisyTruthPerception(profile=profile, seed=seed)
-    covered = []
-    for scene in load_suite(suite).scenes:
-        try:
-            decompose_detailed(perception.observe(scene), scene.task.instruction, llm)
-        except CacheMissError:
-            continue
-        covered.append(scene.id)
+    covered: dict[str, list[str]] = {}
+    for suite in suites.split(","):
+        covered[suite] = []
+        for scene in load_suite(suite).scenes:
+            try:
+                decompose_detailed(perception.observe(scene), scene.task.instruction, llm)
+            except CacheMissError:
+                continue
+            except PairSelectionError:
+                pass  # stage D plans nothing for an instruction it rejects: nothing to cover, nothing missing
+            covered[suite].append(scene.id)
     removed = 0
     if prune:
         for entry in cache_dir.glob("*/*.json"):
             if entry.stem not in cache.used:
                 entry.unlink()
                 removed += 1
-    doc = {"suite": suite, "perception_profile": profile, "perception_seed": seed, "scenes": covered,
+    doc = {"perception_profile": profile, "perception_seed": seed, "suites": covered,
            "entries_used": len(cache.used)}
     atomic_write_text(cache_dir / "COVERAGE.json", json.dumps(doc, indent=1) + "\n")
-    print(json.dumps({"covered": len(covered), "entries_used": len(cache.used), "pruned": removed}))  # noqa: T201
+    print(json.dumps({"covered": {k: len(v) for k, v in covered.items()}, "entries_used": len(cache.used),  # noqa: T201
+                      "pruned": removed}))
 
 
 if __name__ == "__main__":

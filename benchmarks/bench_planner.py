@@ -221,9 +221,9 @@ def main(argv: list[str] | None = None) -> int:
     scenes = list(load_suite(args.suite).scenes[: args.limit])
     if args.covered:
         coverage = json.loads((packaged_cache_dir() / "COVERAGE.json").read_text(encoding="utf-8"))
-        if coverage["suite"] != args.suite:
-            parser.error(f"the committed LLM cache covers suite {coverage['suite']}, not {args.suite}")
-        keep = set(coverage["scenes"])
+        if args.suite not in coverage["suites"]:
+            parser.error(f"the committed LLM cache covers suites {sorted(coverage['suites'])}, not {args.suite}")
+        keep = set(coverage["suites"][args.suite])
         scenes = [s for s in scenes if s.id in keep]
     cache = StageCache(args.cache_dir or Path(tempfile.mkdtemp(prefix="pegboard-bench-planner-")))
     runs: dict[str, list[dict[str, object]]] = {}

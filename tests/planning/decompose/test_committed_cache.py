@@ -1,6 +1,6 @@
 """The committed bench100 response cache replays stage D with the embedded model, without loading it.
 
-The cache covers the bench100 scenes listed in its ``COVERAGE.json`` (perception seed 0), written by
+The cache covers the bench100 (and stress) scenes listed in its ``COVERAGE.json`` (perception seed 0), written by
 ``benchmarks/bench_decompose.py --write-coverage`` after a recording run; the demo scene is always among them.
 """
 
@@ -22,8 +22,8 @@ def test_every_covered_bench100_scene_replays_from_the_committed_cache(
     bench_scenes: list[Scene], bench_observations: dict[str, Observation]
 ) -> None:
     coverage = json.loads((packaged_cache_dir() / "COVERAGE.json").read_text(encoding="utf-8"))
-    assert coverage["suite"] == "bench100" and coverage["perception_seed"] == 0
-    covered = set(coverage["scenes"])
+    assert coverage["perception_seed"] == 0
+    covered = set(coverage["suites"]["bench100"])
     assert DEMO_SCENE in covered and covered <= {s.id for s in bench_scenes}
     cache = ResponseCache(None, [packaged_cache_dir()])
     model = EmbeddedLlama()
