@@ -17,6 +17,13 @@ close a cycle (recorded in :attr:`CrossInference.rejected`). Input position brea
 provide equally scarce tokens, where any acyclic choice gives the same state. With ``resolve_mutual=False``
 every edge is kept and the staged sort then reports the cycle.
 
+Own support. A provider's net change can falsify an atom that y's own pair makes true again before y: every
+pair releases the part held from the start, and the pair whose male it is localizes and picks it again before
+inserting it. ``holding(spur)`` false in the hub pair's Delta says nothing about the spur pair's insert, which
+holds the spur through its own pick; counting it would hide the one edge that carries ``fixed(hub)``. Such a
+literal is left out of the projection for y (the causal-link protection below keeps the provider from landing
+between y's own supporter and y).
+
 Causal-link protection (:func:`protect_causal_links`, an extension beyond the paper, on by default). Every
 non-gripper precondition of a surviving step has a supporter: the pair's own latest earlier step that makes it
 true, else ``S0_init``, else an external predecessor that provides it. Another step that may falsify that atom
@@ -35,6 +42,7 @@ from dataclasses import dataclass, field
 from pegboard import graphs
 from pegboard.graphs import IncrementalOrder
 from pegboard.planning.topo.graph import GlobalGraph, Literal, Node, gripper_blocks, unmet
+from pegboard.world.actions import COVERING_KEYS
 from pegboard.world.tokens import State, Token, tok
 
 _GRIPPER_FREE = tok("gripper_free")
@@ -96,6 +104,16 @@ def infer_cross_edges(
             by_atom.setdefault(atom, []).append(g)
     candidates: list[tuple[str, str, tuple[str, ...]]] = []
     offers: dict[tuple[str, str], int] = {}
+    supported: dict[str, frozenset[str]] = {}
+
+    def own_support(y: str) -> frozenset[str]:
+        """Atoms (as strings) that an internal ancestor of y makes true."""
+        if y not in supported:
+            supported[y] = frozenset(
+                str(atom) for u in graph.internal_ancestors(y) for atom, value in graph.nodes[u].eff if value
+            )
+        return supported[y]
+
     for pair in graph.pair_order:
         provider = graph.terminal[pair]
         delta = {str(a): v for a, v in deltas[pair]}
@@ -105,20 +123,20 @@ def infer_cross_edges(
                 if graph.nodes[g].pair_id != pair:
                     targets[g] = None
         for y in graph.ordered(targets):
-            # The projection criterion (see provides()), inlined over y's few preconditions.
+            # The projection criterion (see provides()), inlined over y's few preconditions; a falsified atom
+            # that an earlier step of y's own pair makes true again is not the provider's business (module
+            # docstring, "Own support").
             gap = missing[y]
-            carried = tuple(a for a in pre[y] if a in delta)
-            if not all(delta[a] and a in gap for a in carried):
+            mine = own_support(y)
+            carried = tuple(a for a in pre[y] if a in delta and (delta[a] or a not in mine))
+            if not carried or not all(delta[a] and a in gap for a in carried):
                 continue
             candidates.append((provider, y, carried))
             for a in carried:
                 offers[(y, a)] = offers.get((y, a), 0) + 1
     # y's own pair counts as a provider of what an earlier step of it makes true (such an edge only serves
     # pruning, e.g. a clear(h) the pair's own remove makes).
-    own: dict[str, set[str]] = {}
-    for _, y, _ in candidates:
-        if y not in own:
-            own[y] = {str(atom) for u in graph.internal_ancestors(y) for atom, value in graph.nodes[u].eff if value}
+    own = {y: own_support(y) for _, y, _ in candidates}
     # Scarcest first: the number of pairs that could give y the scarcest token this edge carries.
     scarcity = [min(offers[(y, a)] + (a in own[y]) for a in carried) for _, y, carried in candidates]
     ranked = sorted(range(len(candidates)), key=lambda k: (scarcity[k], k))
@@ -296,7 +314,30 @@ def _supporter(
     return None, False
 
 
-def protect_causal_links(graph: GlobalGraph, deltas: dict[str, frozenset[Literal]], s0: State) -> CrossInference:
+def does_the_job(x: Node, y: Node, atom: Token) -> bool:
+    """Whether x, by falsifying ``atom``, does what y is there for, so that y run after x is spent.
+
+    y consumes ``atom`` (needs it and makes it false) and x gives every value y makes true: the same atom made
+    true, or, for a guarded ``clear(t)``, a covering token of t that x removes (x takes the part off t, as y
+    would). Another pair's pick of the blocker that y removes, or its insert of the held part that y
+    releases, is such a step; the insert is not a release's job done twice the other way round (a release
+    does not insert), so that threat is still ordered.
+    """
+    if atom not in y.deletes:
+        return False
+    made_true = {a for a, value in x.eff if value}
+    for a, value in y.eff:
+        if not value or a in made_true:
+            continue
+        if a.key == "clear" and any(d.key in COVERING_KEYS and d.args[1] == a.args[0] for d in x.deletes):
+            continue
+        return False
+    return True
+
+
+def protect_causal_links(
+    graph: GlobalGraph, deltas: dict[str, frozenset[Literal]], s0: State, *, spent_dropped: bool = False
+) -> CrossInference:
     """Extension beyond the paper: causal-link threat resolution over the pruned graph.
 
     For every surviving step y and every non-gripper atom in ``Pre(y)``, the supporter is found (see
@@ -307,6 +348,11 @@ def protect_causal_links(graph: GlobalGraph, deltas: dict[str, frozenset[Literal
     protected this way). Links from ``S0_init`` are resolved first, since they have one option only. An edge
     that would close a cycle, with gripper blocks contracted, is not added; the threat is recorded as
     rejected. Runs after pruning, so steps that pruning found redundant no longer threaten anything.
+
+    With ``spent_dropped`` (the spent-step pruning of :mod:`.spent` runs on the merged sequence), a threat x
+    that does y's job (:func:`does_the_job`) is left unordered: if x runs first, y is spent and dropped,
+    which is what lets two pairs share a remove or a release instead of ordering each copy against the
+    other (the order that forces can be cyclic when the two pairs also need each other's blockers moved).
     """
     result = CrossInference()
     destroyers: dict[Token, list[str]] = {}
@@ -337,6 +383,8 @@ def protect_causal_links(graph: GlobalGraph, deltas: dict[str, frozenset[Literal
             if x == y or x == producer or graph.nodes[x].pair_id == pair:
                 continue
             if order.before(y, x) or (producer is not None and order.before(x, producer)):
+                continue
+            if spent_dropped and does_the_job(graph.nodes[x], graph.nodes[y], atom):
                 continue
             if producer is not None and order.try_add(x, producer):
                 result.edges.append((x, producer))

@@ -73,6 +73,8 @@ class Node:
     eff: frozenset[Literal]
     deletes: frozenset[Token] = frozenset()
     """Every atom the action may make false (its ground delete list), no-op or not in the pair's own state."""
+    runs_alone: bool = False
+    """Whether the step's preconditions hold in its pair's own state (the pair's plan simulated from S0_init)."""
 
     @property
     def rank(self) -> tuple[int, int]:
@@ -281,6 +283,7 @@ def build_global_graph(
                 pre=action.pre,
                 eff=signed_effects(action.add - state, action.delete & state),
                 deletes=action.delete,
+                runs_alone=action.pre <= state,
             )
             ids.append(g)
             state = action.apply(state)
@@ -325,29 +328,35 @@ def gripper_blocks(graph: GlobalGraph) -> dict[str, tuple[str, ...]]:
     gripper held, at its first step that needs ``holding``; it closes at the first later step that frees the
     gripper (an insert or release). Between the two the pair holds the gripper, so no other pair's gripper
     step may run there: the block is every node of the pair on an internal path from the opening to the
-    closing step, and the staged sort never splits it. Nodes outside every block map to a singleton.
+    closing step, and the staged sort never splits it. A segment whose freeing step was pruned (another pair
+    frees the gripper) ends at its last step that needs or changes the gripper. Nodes outside every block map
+    to a singleton.
     """
     blocks: dict[str, tuple[str, ...]] = {g: (g,) for g in graph.nodes}
     for pair in graph.pair_order:
         opening: str | None = None
-        previous: str | None = None
+        last_use: str | None = None
         for g in graph.ordered(graph.pair_nodes[pair]):
             node = graph.nodes[g]
             frees = any(value and atom.key == "gripper_free" for atom, value in node.eff)
             grabs = any(value and atom.key == "holding" for atom, value in node.eff)
-            if opening is not None and grabs and previous is not None:
+            if opening is not None and grabs and last_use is not None:
                 # A grab while a segment is open: the step that freed the gripper was pruned (another pair's
-                # step frees it, e.g. inserts the part held from the start), so the open segment ends here.
-                _close(graph, blocks, opening, previous)
+                # step frees it, e.g. releases or inserts the part held from the start), so the open segment
+                # ends at its last gripper step; the steps after it (a localize) need no gripper and may
+                # wait for the other pair's step that frees it.
+                _close(graph, blocks, opening, last_use)
                 opening = None
             if opening is None and (grabs or (not frees and any(a.key == "holding" for a in node.pre))):
                 opening = g
+                last_use = g
+            if opening is not None and uses_gripper(node):
+                last_use = g
             if opening is not None and frees:
                 _close(graph, blocks, opening, g)
                 opening = None
-            previous = g
-        if opening is not None:
-            _close(graph, blocks, opening, None)
+        if opening is not None and last_use is not None:
+            _close(graph, blocks, opening, last_use)
     return blocks
 
 

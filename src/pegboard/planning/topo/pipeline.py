@@ -17,6 +17,7 @@ from pegboard.planning.topo.dependencies import (
 )
 from pegboard.planning.topo.graph import GlobalGraph, build_global_graph
 from pegboard.planning.topo.sort import plain_sort, staged_sort
+from pegboard.planning.topo.spent import SpentSteps, drop_spent_steps
 from pegboard.world.perceived import perceived_kinds, perceived_state
 from pegboard.world.tokens import State
 
@@ -40,6 +41,12 @@ class TopoConfig:
     a token a step relies on (from its own pair, from S0_init or from a provider) before that token's
     supporter or after the step. Off = the paper's Algorithms 4-6 only. It is part of
     cross-pair inference, so ``cross=False`` turns it off too."""
+    drop_spent: bool = True
+    """Extension beyond the paper (see :mod:`.spent`): drop the steps that are spent at their place in the
+    merged sequence (what they make true already holds; they change nothing, or cannot run and would only
+    falsify tokens no later step grounds on), e.g. the second copy of a remove two pairs share, or a remove
+    of another pair's male that that pair has already picked. It is pruning across pairs, so ``prune=False``
+    and ``cross=False`` turn it off too."""
     resolve_mutual: bool = True
     """Reject cross edges that would close a cycle, those carrying the most widely provided tokens first
     (see dependencies.py)."""
@@ -51,13 +58,14 @@ class TopoConfig:
 
 ABLATIONS: dict[str, TopoConfig] = {
     "T0": TopoConfig(),
-    "T0 paper-only": TopoConfig(protect_initial=False, planner=f"{PLANNER_NAME}-paper"),
+    "T0 paper-only": TopoConfig(protect_initial=False, drop_spent=False, planner=f"{PLANNER_NAME}-paper"),
     "w.o. cross": TopoConfig(cross=False, planner=f"{PLANNER_NAME}-wo-cross"),
     "w.o. prune": TopoConfig(prune=False, planner=f"{PLANNER_NAME}-wo-prune"),
     "w.o. stage": TopoConfig(staged=False, planner=f"{PLANNER_NAME}-wo-stage"),
 }
-"""The A4 variants by the paper's names, plus ``T0 paper-only`` (T0 without the initial-link protection
-extension). ``w.o. cross`` drops every cross-pair inference, the extension included."""
+"""The A4 variants by the paper's names, plus ``T0 paper-only`` (T0 without the two extensions, causal-link
+protection and spent-step pruning). ``w.o. cross`` drops every cross-pair inference, both extensions included;
+``w.o. prune`` drops both kinds of pruning."""
 
 
 @dataclass
@@ -68,6 +76,7 @@ class TopoResult:
     cross: CrossInference
     pruning: Pruning = field(default_factory=Pruning)
     protection: CrossInference = field(default_factory=CrossInference)
+    spent: SpentSteps = field(default_factory=SpentSteps)
     input_steps: int = 0
     ungrounded: list[str] = field(default_factory=list)
     graph: GlobalGraph | None = field(default=None, repr=False)
@@ -90,6 +99,7 @@ class TopoResult:
             "ungrounded": list(self.ungrounded),
             "protection_edges": [list(e) for e in self.protection.edges],
             "rejected_protection_edges": [list(e) for e in self.protection.rejected],
+            "spent_nodes": list(self.spent.removed_nodes),
             "input_steps": self.input_steps,
             "output_steps": len(self.plan.steps),
         }
@@ -114,17 +124,23 @@ def merge(
         cross = infer_cross_edges(graph, deltas, s0, resolve_mutual=cfg.resolve_mutual)
     pruning = prune_redundancy(graph, deltas) if cfg.prune else Pruning()
     protecting = cfg.cross and cfg.protect_initial
-    protection = protect_causal_links(graph, deltas, s0) if protecting else CrossInference()
+    dropping = cfg.cross and cfg.prune and cfg.drop_spent
+    protection = (
+        protect_causal_links(graph, deltas, s0, spent_dropped=dropping) if protecting else CrossInference()
+    )
     # Safeguard (i) after the protection (it only adds edges into roots, which pruning never touches), so
     # the sequential chain follows any order the protected links impose instead of the input order.
     if len(local_plans) > 1 and not cross.edges:
         cross.sequential = add_sequential_constraints(graph)
     order = staged_sort(graph, s0) if cfg.staged else plain_sort(graph, s0)
+    spent = SpentSteps()
+    if dropping:
+        order, spent = drop_spent_steps(graph, order, s0, kinds)
     steps = [GlobalStep(gid=g, pair_id=graph.nodes[g].pair_id, step=graph.nodes[g].step) for g in order]
     LOG.debug(
-        "topo %s: %d cross edges (%d rejected), %d sequential, %d pruned edges, %d nodes removed",
+        "topo %s: %d cross edges (%d rejected), %d sequential, %d pruned edges, %d nodes removed, %d spent",
         scene_id, len(cross.edges), len(cross.rejected), len(cross.sequential),
-        len(pruning.removed_edges), len(pruning.removed_nodes),
+        len(pruning.removed_edges), len(pruning.removed_nodes), len(spent.removed_nodes),
     )
     plan = GlobalPlan(scene_id=scene_id, planner=cfg.planner, steps=steps)
     return TopoResult(
@@ -132,6 +148,7 @@ def merge(
         cross=cross,
         pruning=pruning,
         protection=protection,
+        spent=spent,
         input_steps=sum(len(p.nodes) for p in local_plans),
         ungrounded=list(graph.ungrounded),
         graph=graph,
