@@ -301,3 +301,190 @@ def test_staged_sort_never_splits_a_gripper_block() -> None:
     with pytest.raises(TopoCycleError) as info:
         staged_sort(graph, case.s0)
     assert len({g.split("::")[0] for g in info.value.cycle}) == 2
+
+
+# --- Supportive steps that several pairs share (issue 9, items 5/6 follow-up). The local plans are shaped as
+# the pipeline writes them (stage D's canonical plan plus stage S's supportive steps: a release of the held
+# part first, localizes, the removes of the blocker chains, pick, align, insert).
+
+
+def test_remove_of_another_pairs_male_is_dropped_once_that_pair_picked_it() -> None:
+    # peg_a (pair a's male) and d both lie on hole_b; pair b removes both. With a distractor in the gripper
+    # the pairs' gripper_free edges are mutual, and in one order pair a goes first: its pick takes peg_a off
+    # hole_b, so b's remove of peg_a can no longer run (on(peg_a,hole_b) false). Algorithm 5 cannot drop it:
+    # the clear(hole_b) it makes is in no other pair's effects (a's pick leaves d there, the guard says not
+    # clear), so the merged sequence drops it as spent, b's remove of d being the one that clears the hole.
+    case = held(Case(
+        s0=state("gripper_free", "on(peg_a,hole_b)", "on(d,hole_b)", "clear(peg_a)", "clear(d)", "clear(peg_b)",
+                 "clear(hole_a)", "movable(peg_a)", "movable(d)", "movable(peg_b)", "fixed(hole_a)", "fixed(hole_b)",
+                 "aligned(hole_a)", "aligned(hole_b)", "fits(peg_a,hole_a)", "fits(peg_b,hole_b)"),
+        kinds={"peg_a": PEG, "d": PEG, "peg_b": PEG, "hole_a": HOLE, "hole_b": HOLE},
+        pairs={
+            "a": ("peg_a", "hole_a", ("localize hole_a", "localize peg_a", "pick peg_a", "insert peg_a into=hole_a")),
+            "b": ("peg_b", "hole_b", ("localize hole_b", "localize peg_b", "remove hole_b blocker=d",
+                                      "remove hole_b blocker=peg_a", "pick peg_b", "insert peg_b into=hole_b")),
+        },
+    ))
+    spent_somewhere = False
+    for result in assert_executable_in_every_order(case):
+        gids = [s.gid for s in result.plan.steps]
+        # b's remove of peg_a (b::v5 once the release is prepended) runs before a picks peg_a, or not at all.
+        assert "b::v5" not in gids or gids.index("b::v5") < gids.index("a::v4")
+        spent_somewhere |= "b::v5" in result.spent.removed_nodes
+    assert spent_somewhere
+    # The paper-only variant keeps the spent remove and fails in that order.
+    order = next(o for o in case.orders() if o[0] == "a")
+    paper = merge(case.plans(order), case.s0, case.kinds, "hand", TopoConfig(drop_spent=False))
+    assert any("on(peg_a,hole_b)" in p for p in execute(case, paper))
+
+
+def test_pairs_that_remove_each_others_male_share_the_removes() -> None:
+    # p1 and p2 lie on h0, p0 and d1 on h1: pair q0 removes q1's male from its hole, q1 removes q0's, and
+    # each remove moves a part the other pair has already localized. Ordering each remove against every
+    # step that threatens it is cyclic (the remove of p1 would have to run after q1's pick of p1, because
+    # q1's insert makes p1 immovable, and before q1 localizes it). Whichever pair goes first takes its male
+    # off the other's hole, which is the other's remove done: that remove is spent and dropped.
+    case = Case(
+        s0=state("gripper_free", "on(d1,h1)", "on(p1,h0)", "on(p0,h1)", "on(p2,h0)", "clear(d1)", "clear(p0)",
+                 "clear(p1)", "clear(p2)", "clear(h2)", "movable(p0)", "movable(p1)", "movable(p2)", "movable(d1)",
+                 "fixed(h0)", "fixed(h1)", "fixed(h2)", "aligned(h0)", "misaligned(h1)", "aligned(h2)",
+                 "fits(p0,h0)", "fits(p1,h1)", "fits(p2,h2)"),
+        kinds={"p0": PEG, "p1": PEG, "p2": PEG, "d1": PEG, "h0": HOLE, "h1": HOLE, "h2": HOLE},
+        pairs={
+            "q0": ("p0", "h0", ("localize h0", "localize p0", "remove h0 blocker=p1", "remove h0 blocker=p2",
+                                "pick p0", "insert p0 into=h0")),
+            "q1": ("p1", "h1", ("localize h1", "localize p1", "remove h1 blocker=d1", "remove h1 blocker=p0",
+                                "pick p1", "align h1", "insert p1 into=h1")),
+            "q2": ("p2", "h2", ("localize h2", "localize p2", "pick p2", "insert p2 into=h2")),
+        },
+    )
+    for result in assert_executable_in_every_order(case):
+        removes = [s.step for s in result.plan.steps if s.step.action is ActionName.REMOVE]
+        # Exactly one of the two cross removes survives (the one of the pair that goes first).
+        assert sum(s.params["blocker"] in ("p0", "p1") for s in removes) == 1
+        assert {"q0::v3", "q1::v4"} & set(result.spent.removed_nodes)
+
+
+def test_shared_blocker_chain_with_a_held_part_keeps_one_remove() -> None:
+    # cap on peg_p on hole_q, a distractor in the gripper: both pairs remove the cap and both release the
+    # distractor; the merged plan does each once.
+    base = Case(
+        s0=state("gripper_free", "on(cap,peg_p)", "on(peg_p,hole_q)", "clear(cap)", "clear(peg_q)",
+                 "clear(hole_p)", "movable(cap)", "movable(peg_p)", "movable(peg_q)", "fixed(hole_p)",
+                 "fixed(hole_q)", "aligned(hole_p)", "aligned(hole_q)", "fits(peg_p,hole_p)", "fits(peg_q,hole_q)"),
+        kinds={"cap": PEG, "peg_p": PEG, "peg_q": PEG, "hole_p": HOLE, "hole_q": HOLE},
+        pairs={
+            "p": ("peg_p", "hole_p", ("localize hole_p", "localize peg_p", "remove peg_p blocker=cap", "pick peg_p",
+                                      "insert peg_p into=hole_p")),
+            "q": ("peg_q", "hole_q", ("localize hole_q", "localize peg_q", "remove peg_p blocker=cap",
+                                      "remove hole_q blocker=peg_p", "pick peg_q", "insert peg_q into=hole_q")),
+        },
+    )
+    for result in assert_executable_in_every_order(held(base)):
+        steps = [s.step for s in result.plan.steps]
+        assert sum(s.action is ActionName.REMOVE and s.params.get("blocker") == "cap" for s in steps) == 1
+        assert sum(s.action is ActionName.RELEASE for s in steps) == 1
+
+
+def test_release_of_a_held_male_that_its_pair_inserts_directly_waits_or_goes() -> None:
+    # The gripper starts with peg_h, pair h's male, which h aligns and inserts straight from the gripper. Two
+    # other pairs release peg_h to free the gripper. The release runs after h's insert (then it is spent or
+    # pruned), never before it.
+    case = Case(
+        s0=state("holding(peg_h)", "clear(peg_h)", "clear(peg_a)", "clear(peg_c)", "clear(hole_a)", "clear(hole_c)",
+                 "clear(hole_h)", "movable(peg_a)", "movable(peg_c)", "movable(peg_h)", "fixed(hole_a)",
+                 "fixed(hole_c)", "fixed(hole_h)", "aligned(hole_a)", "aligned(hole_c)", "misaligned(hole_h)",
+                 "fits(peg_a,hole_a)", "fits(peg_c,hole_c)", "fits(peg_h,hole_h)"),
+        kinds={"peg_a": PEG, "peg_c": PEG, "peg_h": PEG, "hole_a": HOLE, "hole_c": HOLE, "hole_h": HOLE},
+        pairs={
+            "a": ("peg_a", "hole_a", ("release peg_h", "localize hole_a", "localize peg_a", "pick peg_a",
+                                      "insert peg_a into=hole_a")),
+            "c": ("peg_c", "hole_c", ("release peg_h", "localize hole_c", "localize peg_c", "pick peg_c",
+                                      "insert peg_c into=hole_c")),
+            "h": ("peg_h", "hole_h", ("localize hole_h", "align hole_h", "insert peg_h into=hole_h")),
+        },
+    )
+    for result in assert_executable_in_every_order(case):
+        gids = [s.gid for s in result.plan.steps]
+        assert not {"a::v1", "c::v1"} & set(gids)
+        assert gids.index("h::v3") < min(gids.index("a::v4"), gids.index("c::v4"))
+
+
+def test_held_spur_is_released_by_both_and_picked_again_after_its_hub_is_mounted() -> None:
+    # Gear chain with the spur in the gripper: the hub pair (a peg on the shaft) releases the spur to free the
+    # gripper; the spur pair releases it too, looks at it and picks it again. The hub pair's net change makes
+    # holding(spur) false, which the spur's insert needs; but the spur pair's own pick makes it true again,
+    # so that literal does not veto the edge that carries fixed(hub) (Algorithm 4's own support).
+    case = Case(
+        s0=state("holding(spur)", "clear(hub)", "clear(spur)", "movable(hub)", "movable(spur)", "on(d,shaft)",
+                 "clear(d)", "movable(d)", "fixed(shaft)", "aligned(shaft)", "aligned(hub)", "aligned(spur)",
+                 "fits(hub,shaft)", "fits(spur,hub)"),
+        kinds={"hub": GEAR, "spur": GEAR, "shaft": SHAFT, "d": PEG},
+        pairs={
+            "hub": ("hub", "shaft", ("release spur", "localize shaft", "localize hub", "remove shaft blocker=d",
+                                     "pick hub", "insert hub into=shaft")),
+            "spur": ("spur", "hub", ("release spur", "localize hub", "localize spur", "pick spur",
+                                     "insert spur into=hub")),
+        },
+    )
+    for result in assert_executable_in_every_order(case):
+        assert ("hub::v6", "spur::v5") in result.cross.edges
+        assert sum(s.step.action is ActionName.RELEASE for s in result.plan.steps) == 1
+
+
+def test_three_level_gear_chain_with_the_top_gear_on_the_shaft() -> None:
+    # clear(shaft) comes from the hub pair's own remove of the top gear, or from the top pair's pick of it;
+    # the top pair needs fixed(mid), the mid pair fixed(hub): the edges that carry fixed(...) win every time.
+    base = Case(
+        s0=state("gripper_free", "on(top,shaft)", "clear(top)", "clear(hub)", "clear(mid)", "movable(hub)",
+                 "movable(mid)", "movable(top)", "fixed(shaft)", "aligned(shaft)", "aligned(hub)", "aligned(mid)",
+                 "aligned(top)", "fits(hub,shaft)", "fits(mid,hub)", "fits(top,mid)"),
+        kinds={"hub": GEAR, "mid": GEAR, "top": GEAR, "shaft": SHAFT},
+        pairs={
+            "hub": ("hub", "shaft", ("localize shaft", "localize hub", "remove shaft blocker=top", "pick hub",
+                                     "insert hub into=shaft")),
+            "mid": ("mid", "hub", ("localize hub", "localize mid", "pick mid", "insert mid into=hub")),
+            "top": ("top", "mid", ("localize mid", "localize top", "pick top", "insert top into=mid")),
+        },
+    )
+    for case in (base, held(base)):
+        for result in assert_executable_in_every_order(case):
+            gids = [s.gid for s in result.plan.steps]
+            hub_insert = next(g for g in gids if g.startswith("hub::") and result.graph is not None
+                              and result.graph.nodes[g].step.action is ActionName.INSERT)
+            assert gids.index(hub_insert) < min(gids.index(g) for g in gids if g.startswith(("mid::", "top::"))
+                                                and result.graph is not None
+                                                and result.graph.nodes[g].step.action is ActionName.INSERT)
+
+
+def test_spent_steps_never_add_unmet_preconditions() -> None:
+    # Dropping a spent step leaves the state a superset (no coverer, no holding kept true), so the merged
+    # sequence with spent steps dropped has no unmet precondition that the same sequence with them kept
+    # lacks, in every order of the class-1 scene above and its held variant.
+    from pegboard.planning.topo.spent import drop_spent_steps
+
+    case = held(Case(
+        s0=state("gripper_free", "on(cap,peg_p)", "on(peg_p,hole_q)", "clear(cap)", "clear(peg_q)",
+                 "clear(hole_p)", "movable(cap)", "movable(peg_p)", "movable(peg_q)", "fixed(hole_p)",
+                 "fixed(hole_q)", "aligned(hole_p)", "aligned(hole_q)", "fits(peg_p,hole_p)", "fits(peg_q,hole_q)"),
+        kinds={"cap": PEG, "peg_p": PEG, "peg_q": PEG, "hole_p": HOLE, "hole_q": HOLE},
+        pairs={
+            "p": ("peg_p", "hole_p", ("localize hole_p", "localize peg_p", "remove peg_p blocker=cap", "pick peg_p",
+                                      "insert peg_p into=hole_p")),
+            "q": ("peg_q", "hole_q", ("localize hole_q", "localize peg_q", "remove peg_p blocker=cap",
+                                      "remove hole_q blocker=peg_p", "pick peg_q", "insert peg_q into=hole_q")),
+        },
+    ))
+    for order in case.orders():
+        graph, _ = build_global_graph(case.plans(order), case.s0, case.kinds)
+        # Every step of every pair, pairs one after the other: the copies of the shared steps all present.
+        sequence = [g for p in order for g in graph.pair_nodes[p]]
+        before = simulate([graph.nodes[g].step for g in sequence], case.s0, case.kinds)
+        kept, spent = drop_spent_steps(graph, sequence, case.s0, case.kinds)
+        after = simulate([graph.nodes[g].step for g in kept], case.s0, case.kinds)
+        assert spent.removed_nodes
+        missing_before = {g: set(o.missing) for g, o in zip(sequence, before, strict=True)}
+        for g, o in zip(kept, after, strict=True):
+            assert set(o.missing) <= missing_before[g], (order, g)
+        assert case.goals() <= before.final_state | after.final_state
+        assert {t for t in case.goals() if t in before.final_state} <= after.final_state

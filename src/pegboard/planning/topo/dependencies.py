@@ -314,16 +314,16 @@ def _supporter(
     return None, False
 
 
-def does_the_job(x: Node, y: Node, atom: Token) -> bool:
-    """Whether x, by falsifying ``atom``, does what y is there for, so that y run after x is spent.
+def does_the_job(x: Node, y: Node) -> bool:
+    """Whether x does what y is there for, so that y run after x is spent (:mod:`.spent`).
 
-    y consumes ``atom`` (needs it and makes it false) and x gives every value y makes true: the same atom made
-    true, or, for a guarded ``clear(t)``, a covering token of t that x removes (x takes the part off t, as y
-    would). Another pair's pick of the blocker that y removes, or its insert of the held part that y
-    releases, is such a step; the insert is not a release's job done twice the other way round (a release
-    does not insert), so that threat is still ordered.
+    x falsifies an atom that y consumes (needs and makes false), so y can no longer run after x, and x gives
+    every value y makes true: the same atom made true, or, for a guarded ``clear(t)``, a covering token of t
+    that x removes (x takes the part off t, as y would). Another pair's pick of the blocker that y removes,
+    or its insert of the held part that y releases, is such a step. The converse is not: a release does not
+    insert, so a release still threatens the insert of the part it lets go.
     """
-    if atom not in y.deletes:
+    if not any(atom in x.deletes for atom in y.pre & y.deletes):
         return False
     made_true = {a for a, value in x.eff if value}
     for a, value in y.eff:
@@ -350,7 +350,9 @@ def protect_causal_links(
     rejected. Runs after pruning, so steps that pruning found redundant no longer threaten anything.
 
     With ``spent_dropped`` (the spent-step pruning of :mod:`.spent` runs on the merged sequence), a threat x
-    that does y's job (:func:`does_the_job`) is left unordered: if x runs first, y is spent and dropped,
+    that does y's job, itself or through an earlier step of its pair (:func:`does_the_job`: the pick of the
+    blocker y removes, before the insert that makes it immovable), is left unordered: if x runs first, y is
+    spent and dropped,
     which is what lets two pairs share a remove or a release instead of ordering each copy against the
     other (the order that forces can be cyclic when the two pairs also need each other's blockers moved).
     """
@@ -384,7 +386,9 @@ def protect_causal_links(
                 continue
             if order.before(y, x) or (producer is not None and order.before(x, producer)):
                 continue
-            if spent_dropped and does_the_job(graph.nodes[x], graph.nodes[y], atom):
+            if spent_dropped and any(
+                does_the_job(graph.nodes[u], graph.nodes[y]) for u in (x, *graph.internal_ancestors(x))
+            ):
                 continue
             if producer is not None and order.try_add(x, producer):
                 result.edges.append((x, producer))
