@@ -50,7 +50,7 @@ from pegboard.evaluation.metrics import (
     table2,
     table3,
 )
-from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, StageChoice
+from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, StageChoice
 from pegboard.evaluation.stages import c0_config, default_registry
 from pegboard.io import atomic_write_text
 from pegboard.llm import CacheMissError, packaged_cache_dir
@@ -133,6 +133,8 @@ def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | Non
     selection = {"expected": 0, "correct": 0, "missed": 0, "spurious": 0}
     skipped: list[str] = []
     errors: dict[str, str] = {}
+    failures: dict[str, str] = {}
+    """Scene id -> why it failed: the first unmet precondition, the first error, or over-selection."""
     task = progress.add_task(f"{row} seed {seed}", total=len(scenes))
     started = time.perf_counter()
     for scene in scenes:
@@ -140,6 +142,17 @@ def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | Non
             result = pipeline.run(scene)
         except CacheMissError:
             skipped.append(scene.id)
+            progress.advance(task)
+            continue
+        except PipelineError as err:
+            # A stage refused the scene (e.g. stage D rejects an instruction it cannot read): a failed scene
+            # with its reason, never a skipped one.
+            errors[scene.id] = failures[scene.id] = str(err)
+            scene_rows.append(SceneMetrics(scene_id=scene.id, dependency=scene.dependency.value, success=False,
+                                           unmet=0, out_steps=0, executable=False, over_selected=0,
+                                           prerequisites_added=0))
+            selection["expected"] += len(scene.goal_pairs)
+            selection["missed"] += len(scene.goal_pairs)
             progress.advance(task)
             continue
         plan = result.global_plan or GlobalPlan(scene_id=scene.id, planner="failed", steps=[])
@@ -150,6 +163,14 @@ def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | Non
             errors[scene.id] = result.error
         ids = associate(result.observation, scene)
         scene_rows.append(scene_metrics(scene, plan, report, ids, selected=result.local_plans.plans))
+        if not scene_rows[-1].success:
+            first = report.unmet[0] if report.unmet else None
+            failures[scene.id] = (
+                f"{first.step} missing {', '.join(first.missing)}" if first is not None
+                else "; ".join(report.errors[:1]) or
+                (f"{scene_rows[-1].over_selected} pair(s) over-selected" if scene_rows[-1].over_selected
+                 else "goals not met")
+            )
         sel = selection_metrics(scene, result.local_plans.plans, ids)
         selection["expected"] += sel.correct + sel.missed
         selection["correct"] += sel.correct
@@ -173,6 +194,7 @@ def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | Non
         "pair_selection": selection,
         "skipped_not_in_llm_cache": skipped,
         "errors": errors,
+        "failures": failures,
         "wall_seconds": round(time.perf_counter() - started, 1),
     }
 
