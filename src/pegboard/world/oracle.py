@@ -31,7 +31,7 @@ from pegboard.world.actions import (
     RoleSource,
     ground,
 )
-from pegboard.world.goals import GoalSpec, goal_spec
+from pegboard.world.goals import GoalSpec, goal_spec, prerequisites
 from pegboard.world.state import goal_token, initial_state, part_kinds
 from pegboard.world.tokens import State
 
@@ -395,22 +395,17 @@ def exhaustive_min_length(scene: Scene, goals: Sequence[Pair], *, max_depth: int
 
 
 def prerequisite_pairs(scene: Scene, pair: Pair) -> list[Pair]:
-    """Goal pairs that must be assembled before ``pair`` can be: those whose male is its female, recursively
-    (a gear goes onto a hub gear that another goal pair mounts first)."""
-    out: list[Pair] = []
-    female = pair.female
-    while True:
-        pre = next((p for p in scene.goal_pairs if p.male == female and p not in out and p.id != pair.id), None)
-        if pre is None:
-            return list(reversed(out))
-        out.append(pre)
-        female = pre.female
+    """Scene pairs that must be assembled before ``pair`` can be, deepest first: the pair that mounts its female
+    when that female is not fixed at scene start, recursively (a gear goes onto a hub gear that must be mounted
+    first), whether or not the task asked for them (:func:`pegboard.world.goals.prerequisites`)."""
+    added, _ = prerequisites([pair], scene.pairs, initial_state(scene))
+    return list(reversed(added))
 
 
 def local_plan(scene: Scene, pair: Pair) -> LocalPlan:
     """The minimal local plan of one pair, for exactly its own parts (ground truth for Table III's prune metrics).
 
-    Planned from the true initial state for this pair's goal alone, except that goal pairs it structurally
+    Planned from the true initial state for this pair's goal alone, except that the pairs it structurally
     depends on (see :func:`prerequisite_pairs`) are first assembled by their own oracle plans: a local plan
     owns its pair's steps, and cross-pair ordering is the global stage's job.
     """
