@@ -365,6 +365,29 @@ def test_pairs_that_remove_each_others_male_share_the_removes() -> None:
         assert {"q0::v3", "q1::v4"} & set(result.spent.removed_nodes)
 
 
+def test_cross_removes_with_a_shared_chain_keep_the_pair_order_the_edges_chose() -> None:
+    # p0 (q0's male, under d0) lies on s1 and g1 (q1's male) on h0 with d1: each pair removes the other's
+    # male, and both remove d0. When q1 goes first (its Delta gives q0's pick clear(p0)), the remove of g1 by
+    # q0 is threatened by q1's pick of g1; ordering q0's remove before q1 looks at g1 would interleave the
+    # pairs against that edge and leave q0's localize of p0 before q1 moves p0. The threat is resolved the
+    # way the pair order already runs (q1's pick first, q0's remove of g1 then spent).
+    case = Case(
+        s0=state("gripper_free", "on(d1,h0)", "on(p0,s1)", "on(d0,p0)", "on(g1,h0)", "clear(d1)", "clear(d0)",
+                 "clear(g1)", "movable(p0)", "movable(g1)", "movable(d0)", "movable(d1)", "fixed(h0)", "fixed(s1)",
+                 "aligned(h0)", "aligned(s1)", "fits(p0,h0)", "fits(g1,s1)"),
+        kinds={"p0": PEG, "g1": GEAR, "d0": PEG, "d1": PEG, "h0": HOLE, "s1": SHAFT},
+        pairs={
+            "q0": ("p0", "h0", ("localize h0", "localize p0", "remove p0 blocker=d0", "remove h0 blocker=d1",
+                                "remove h0 blocker=g1", "pick p0", "insert p0 into=h0")),
+            "q1": ("g1", "s1", ("localize s1", "localize g1", "remove p0 blocker=d0", "remove s1 blocker=p0",
+                                "pick g1", "insert g1 into=s1")),
+        },
+    )
+    for result in assert_executable_in_every_order(case):
+        steps = [s.step for s in result.plan.steps]
+        assert sum(s.action is ActionName.REMOVE and s.params["blocker"] == "d0" for s in steps) == 1
+
+
 def test_shared_blocker_chain_with_a_held_part_keeps_one_remove() -> None:
     # cap on peg_p on hole_q, a distractor in the gripper: both pairs remove the cap and both release the
     # distractor; the merged plan does each once.

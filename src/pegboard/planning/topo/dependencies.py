@@ -345,9 +345,10 @@ def protect_causal_links(
     not make it true again afterwards is a threat unless it is already ordered before the supporter or after
     y. It is then ordered before a supporting step (demotion: e.g. a blocker is moved before the pair that
     picks it looks at it) or, failing that, after y (promotion: a token y takes from ``S0_init`` can only be
-    protected this way). Links from ``S0_init`` are resolved first, since they have one option only. An edge
-    that would close a cycle, with gripper blocks contracted, is not added; the threat is recorded as
-    rejected. Runs after pruning, so steps that pruning found redundant no longer threaten anything.
+    protected this way); promotion is tried first when Algorithm 4's edges already put y's pair before x's.
+    Links from ``S0_init`` are resolved first, since they have one option only. An edge that would close a
+    cycle, with gripper blocks contracted, is not added; the threat is recorded as rejected. Runs after
+    pruning, so steps that pruning found redundant no longer threaten anything.
 
     With ``spent_dropped`` (the spent-step pruning of :mod:`.spent` runs on the merged sequence), a threat x
     that does y's job, itself or through an earlier step of its pair (:func:`does_the_job`: the pick of the
@@ -370,6 +371,10 @@ def protect_causal_links(
     if not destroyers:
         return result
     order = _Order(graph)
+    # The pair order Algorithm 4's edges already chose: a threat between two pairs is resolved the way that
+    # keeps it (an edge against it interleaves the pairs and can leave a later threat with no acyclic choice).
+    pairs = graphs.quotient(graph.dag, lambda g: graph.nodes[g].pair_id)
+    precedes = {p: graphs.descendants(pairs, p) for p in graph.pair_order}
     links: list[tuple[int, tuple[int, int], str, Token, str | None]] = []
     for y in graph.ordered(graph.nodes):
         node = graph.nodes[y]
@@ -390,10 +395,15 @@ def protect_causal_links(
                 does_the_job(graph.nodes[u], graph.nodes[y]) for u in (x, *graph.internal_ancestors(x))
             ):
                 continue
-            if producer is not None and order.try_add(x, producer):
-                result.edges.append((x, producer))
-            elif order.try_add(y, x):
-                result.edges.append((y, x))
+            options = [(x, producer)] if producer is not None else []
+            if pair in precedes[graph.nodes[x].pair_id] or graph.nodes[x].pair_id not in precedes[pair]:
+                options.append((y, x))  # demotion first, unless y's pair already runs before x's
+            else:
+                options.insert(0, (y, x))
+            for u, v in options:
+                if order.try_add(u, v):
+                    result.edges.append((u, v))
+                    break
             else:
                 result.rejected.append((y, x))
     return result
