@@ -27,8 +27,8 @@ from pegboard.llm.embedded import EmbeddedLlama
 from pegboard.model.decompose import DecomposeResult
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.decompose.commands import run_suite
-from pegboard.planning.decompose.stage import decompose_detailed
 from pegboard.planning.decompose.pairs import PairSelectionError
+from pegboard.planning.decompose.stage import decompose_detailed
 from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
 
