@@ -88,7 +88,10 @@ def test_oracle_is_minimal_on_two_pair_scenes_deep() -> None:
     for seed in range(20):
         scene = _random_scene(seed, 2, dependent=seed % 2 == 1)
         best = exhaustive_min_length(scene, scene.goal_pairs, max_depth=16)
-        assert best is not None and len(search(scene, scene.goal_pairs)) == best
+        found = len(search(scene, scene.goal_pairs))
+        # Dependent seeds can add a gear chain (4 pairs, optimum 17-18): then no plan within the search depth
+        # exists, and the oracle's must be longer than it.
+        assert found == best if best is not None else found > 16, (seed, best, found)
 
 
 def test_heuristic_never_overestimates_along_the_optimal_path(bench100: Suite) -> None:
