@@ -146,7 +146,10 @@ def goal_spec(scene: Scene, goals: Sequence[Pair] | None = None) -> GoalSpec:
     """The goal class of ``goals`` (default: the task's selected pairs) on ``scene``."""
     chosen = tuple(scene.goal_pairs if goals is None else goals)
     catalogue = {p.id: p.catalogue_id for p in scene.parts}
-    return GoalSpec(chosen, catalogue, frozenset(inserted_combinations(initial_state(scene))))
+    # The assemblies present at scene start are exactly the mounted parts (initial_state's inserted tokens),
+    # read off the parts rather than by building the whole initial state (its fits facts are O(parts^2)).
+    preassembled = frozenset((p.id, p.mounted_on) for p in scene.parts if p.mounted_on)
+    return GoalSpec(chosen, catalogue, preassembled)
 
 
 def prerequisites(
