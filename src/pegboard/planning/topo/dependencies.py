@@ -39,6 +39,8 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass, field
 
+import networkx as nx
+
 from pegboard import graphs
 from pegboard.graphs import IncrementalOrder
 from pegboard.planning.topo.graph import GlobalGraph, Literal, Node, gripper_blocks, unmet
@@ -373,8 +375,18 @@ def protect_causal_links(
     order = _Order(graph)
     # The pair order Algorithm 4's edges already chose: a threat between two pairs is resolved the way that
     # keeps it (an edge against it interleaves the pairs and can leave a later threat with no acyclic choice).
-    pairs = graphs.quotient(graph.dag, lambda g: graph.nodes[g].pair_id)
-    precedes = {p: graphs.descendants(pairs, p) for p in graph.pair_order}
+    reach: dict[str, set[str]] = {}
+    pairs: list[nx.DiGraph] = []
+
+    def precedes(a: str, b: str) -> bool:
+        """Whether pair a already runs before pair b (built on first use, memoised per a: few pairs take part
+        in threats)."""
+        if not pairs:
+            pairs.append(graphs.quotient(graph.dag, lambda g: graph.nodes[g].pair_id))
+        if a not in reach:
+            reach[a] = graphs.descendants(pairs[0], a)
+        return b in reach[a]
+
     links: list[tuple[int, tuple[int, int], str, Token, str | None]] = []
     for y in graph.ordered(graph.nodes):
         node = graph.nodes[y]
@@ -396,7 +408,8 @@ def protect_causal_links(
             ):
                 continue
             options = [(x, producer)] if producer is not None else []
-            if pair in precedes[graph.nodes[x].pair_id] or graph.nodes[x].pair_id not in precedes[pair]:
+            x_pair = graph.nodes[x].pair_id
+            if precedes(x_pair, pair) or not precedes(pair, x_pair):
                 options.append((y, x))  # demotion first, unless y's pair already runs before x's
             else:
                 options.insert(0, (y, x))
