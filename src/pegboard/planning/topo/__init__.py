@@ -8,10 +8,13 @@ Where the paper is silent, the choices are documented where they are made: signe
 in the pair's own state) and atom keys (:mod:`.graph`, :mod:`.dependencies`), Delta(F_i) as the pair's net
 change, mutual providers resolved by what each side provides (scarcest token first, never by input position),
 transitive internal predecessors in the pruning, node removal after pruning, gripper blocks that the staged
-sort keeps atomic and a demand-driven DFS for the coarse topological sort (:mod:`.sort`), and one extension
-beyond the paper that is on by default and switchable (``TopoConfig.protect_initial``): causal-link
-protection, ordering another pair's step that may destroy a token before that token's supporter or after its
-consumer. The DAG routines are :mod:`pegboard.graphs` (networkx).
+sort keeps atomic and a demand-driven DFS for the coarse topological sort (:mod:`.sort`), and two extensions
+beyond the paper that are on by default and switchable: causal-link protection (``TopoConfig.protect_initial``),
+ordering another pair's step that may destroy a token before that token's supporter or after its consumer,
+and spent-step pruning (``TopoConfig.drop_spent``, :mod:`.spent`), dropping the steps that other pairs' steps
+have made useless and impossible in the merged sequence (a remove of a blocker another pair already moved,
+the second copy of a shared remove or release), which effect-subset pruning cannot see because the guarded
+``clear`` depends on every pair's moves at once. The DAG routines are :mod:`pegboard.graphs` (networkx).
 """
 
 from pegboard.planning.topo.dependencies import projection, provides
