@@ -302,7 +302,8 @@ def describe_validation_error(err: ValidationError) -> str:
     errors = err.errors(include_url=False, include_context=False, include_input=False)
     first = errors[0]
     msg = first["msg"].removeprefix("Value error, ")
-    text = f"{_field_path(tuple(first['loc']))}: {msg}"
+    # A model-level validator names its field in the message ("pairs[p1].male: ..."), with an empty location.
+    text = f"{_field_path(tuple(first['loc']))}: {msg}" if first["loc"] else msg
     if len(errors) > 1:
         text += f" (and {len(errors) - 1} more)"
     return text

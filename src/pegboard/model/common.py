@@ -28,7 +28,13 @@ class Artifact(StrictModel):
 
 
 class Pose(StrictModel):
-    """A planar-yaw pose: position in metres in the table frame, yaw about +Z in degrees."""
+    """A planar-yaw pose: position in metres in the table frame, yaw about +Z in degrees.
+
+    Finite numbers only: a NaN or infinite coordinate is a validation error naming the field (NaN compares false
+    with everything, so a NaN pose would otherwise pass every geometric check and read as "executable").
+    """
+
+    model_config = ConfigDict(allow_inf_nan=False)
 
     x_m: float = 0.0
     y_m: float = 0.0

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from enum import Enum
 
-from pydantic import Field, model_validator
+from pydantic import ConfigDict, Field, model_validator
 
 from pegboard.model.common import Artifact, Pose, StrictModel
 
@@ -115,7 +115,9 @@ class Variant(str, Enum):
 
 
 class Part(StrictModel):
-    """One physical part in the cell, with its nominal geometry from the catalogue."""
+    """One physical part in the cell, with its nominal geometry from the catalogue (finite numbers only)."""
+
+    model_config = ConfigDict(allow_inf_nan=False)
 
     id: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_\-]+$")
     kind: PartKind
@@ -137,6 +139,12 @@ class Part(StrictModel):
         if (self.rests_on is None) != (self.rest_relation is None):
             raise ValueError("rests_on and rest_relation must be given together")
         return self
+
+
+MALE_KINDS = frozenset({PartKind.PEG, PartKind.GEAR})
+"""Kinds of part that can be a pair's male (what the gripper carries and inserts or mounts)."""
+FEMALE_KINDS = frozenset({PartKind.HOLE, PartKind.SHAFT, PartKind.GEAR})
+"""Kinds of part that can be a pair's female (a hole fixture, a shaft, or a hub gear's stub)."""
 
 
 class Pair(StrictModel):
@@ -225,6 +233,12 @@ class Scene(Artifact):
                     raise ValueError(f"pairs[{pair.id}].{role}: unknown part id {pid!r}")
             if pair.male == pair.female:
                 raise ValueError(f"pairs[{pair.id}]: male and female are the same part")
+            if by_id[pair.male].kind not in MALE_KINDS:
+                raise ValueError(f"pairs[{pair.id}].male: {pair.male!r} is a {by_id[pair.male].kind.value}; "
+                                 f"a male must be a peg or a gear")
+            if by_id[pair.female].kind not in FEMALE_KINDS:
+                raise ValueError(f"pairs[{pair.id}].female: {pair.female!r} is a {by_id[pair.female].kind.value}; "
+                                 f"a female must be a hole, a shaft or a gear")
             if pair.male in males or pair.female in females:
                 raise ValueError(f"pairs[{pair.id}]: a part can be the male (or female) of only one pair")
             males.add(pair.male)

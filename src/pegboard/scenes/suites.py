@@ -162,9 +162,7 @@ TUNING_SUITES = ("train", "dev")
 
 def generate_suite(name: str, seed: int | None = None) -> Suite:
     """Regenerate a suite (the committed copy is what benchmarks use; see :func:`load_suite`)."""
-    if name not in SUITES:
-        raise KeyError(f"unknown suite {name!r}; known: {', '.join(SUITES)}")
-    default_seed, factory = SUITES[name]
+    default_seed, factory = SUITES[_known_suite(name)]
     used = default_seed if seed is None else seed
     return Suite(
         name=name,
@@ -174,16 +172,36 @@ def generate_suite(name: str, seed: int | None = None) -> Suite:
     )
 
 
+def _known_suite(name: str) -> str:
+    """``name`` if it is a registered suite; a KeyError listing the known ones otherwise.
+
+    Suite names come from the command line: checking them against the registry (never joining an unchecked name
+    into a path) keeps ``../models/jstrans/metrics`` from loading an arbitrary file as a suite.
+    """
+    if name not in SUITES:
+        raise KeyError(f"unknown suite {name!r}; known: {', '.join(SUITES)}")
+    return name
+
+
 def suite_path(name: str) -> Path:
-    """Where the committed copy of a suite lives (inside the installed package's data)."""
-    return Path(str(resources.files("pegboard") / "data" / "suites" / f"{name}.json"))
+    """Where the committed copy of a registered suite lives (inside the installed package's data).
+
+    Raises:
+        KeyError: ``name`` is not a registered suite.
+    """
+    return Path(str(resources.files("pegboard") / "data" / "suites" / f"{_known_suite(name)}.json"))
 
 
 def load_suite(name: str) -> Suite:
-    """Load the committed copy of a suite."""
+    """Load the committed copy of a registered suite.
+
+    Raises:
+        KeyError: ``name`` is not a registered suite, or its committed copy is missing.
+    """
     path = suite_path(name)
     if not path.exists():
-        raise KeyError(f"unknown suite {name!r}: {path} does not exist; known: {', '.join(SUITES)}")
+        raise KeyError(f"suite {name!r}: its committed copy {path} does not exist; "
+                       f"run 'pegboard scenes generate {name}'")
     return Suite.model_validate_json(path.read_text(encoding="utf-8"))
 
 
