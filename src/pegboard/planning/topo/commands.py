@@ -12,6 +12,7 @@ from pegboard.planning.topo.graph import TopoError
 from pegboard.planning.topo.pipeline import ABLATIONS, TopoConfig, merge
 from pegboard.scenes import load_suite
 from pegboard.world.checker import dry_run
+from pegboard.world.goals import prerequisite_closure
 from pegboard.world.oracle import local_plan
 from pegboard.world.perceived import perceived_kinds, perceived_state
 from pegboard.world.state import initial_state, part_kinds
@@ -20,8 +21,9 @@ LOG = logging.getLogger(__name__)
 
 
 def oracle_local_plans(scene: Scene) -> list[LocalPlan]:
-    """Ground-truth local plans of every goal pair, in task order."""
-    return [local_plan(scene, p) for p in scene.goal_pairs]
+    """Ground-truth local plans of every pair the task needs: its goal pairs, then their prerequisites (the hub
+    mount a requested gear-on-gear pair needs first, asked for or not)."""
+    return [local_plan(scene, p) for p in prerequisite_closure(scene)]
 
 
 def evaluate_on_scenes(
