@@ -43,6 +43,7 @@ from pegboard.planning.topo import ABLATIONS, merge
 from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
 from pegboard.world.checker import dry_run
+from pegboard.world.goals import prerequisite_closure
 from pegboard.world.oracle import OracleError, local_plan
 from pegboard.world.perceived import perceived_kinds, perceived_state
 from pegboard.world.state import initial_state
@@ -68,7 +69,8 @@ def stages_s_and_t(suite: str = "bench100", variant: str = "T0") -> dict[str, ob
         obs = NoisyTruthPerception(seed=PERCEPTION_SEED).observe(scene)
         to_scene = associate(obs, scene)
         to_instance = {part: inst for inst, part in to_scene.items()}
-        plans = [translate_local_plan(basic_only(local_plan(scene, p)), to_instance) for p in scene.goal_pairs]
+        needed = prerequisite_closure(scene)  # stage D's role: the goal pairs and the prerequisites it adds
+        plans = [translate_local_plan(basic_only(local_plan(scene, p)), to_instance) for p in needed]
         t0 = time.perf_counter()
         augmented = augment(plans, obs, model)
         t1 = time.perf_counter()
