@@ -1,25 +1,49 @@
 """The ``pegboard`` command line: parses arguments, calls one library function, prints with rich.
 
-Exit codes: 0 success, 1 a negative verdict (e.g. a plan that is not executable), 2 bad input.
-Errors are one line naming the file, field and problem; ``--debug`` shows the traceback.
+Exit codes: 0 success, 1 a negative verdict (a plan that is not executable, an execution that failed), 2 bad
+input (a file, a field, an option value, an output path), 3 an internal error (a bug), 130 interrupted (Ctrl-C).
+Errors are one line on stderr naming the file, field and problem; ``--debug`` (before or after the subcommand)
+adds the traceback. Every output path is checked before any long work and written atomically (:mod:`pegboard.io`).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
+import traceback
+from collections.abc import Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, TypeVar
 
 import typer
-from pydantic import TypeAdapter, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
-from pegboard.io import InputError, atomic_write_text, describe_validation_error, load_model, user_cache_dir
+from pegboard.io import (
+    InputError,
+    OutputError,
+    atomic_output,
+    atomic_write_dir,
+    atomic_write_text,
+    check_writable,
+    describe_validation_error,
+    read_json,
+    user_cache_dir,
+)
 from pegboard.model import ARTIFACTS, CheckReport, GlobalPlan, LocalPlan, PlanStep, Scene, Suite
 from pegboard.scenes import SUITES, generate_suite, load_suite, suite_json, suite_path, suite_stats
 from pegboard.world import ACTION_TABLE, OracleError, dry_run, global_plan, unknown_references
+
+try:  # typer vendors its own copy of click (typer._click); its usage errors are that copy's classes
+    from typer._click.exceptions import NoArgsIsHelpError, UsageError
+except ImportError:  # older typer runs on the click package itself
+    from click.exceptions import NoArgsIsHelpError, UsageError  # type: ignore[assignment,no-redef,unused-ignore]
+
+M = TypeVar("M", bound=BaseModel)
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__, pretty_exceptions_enable=False)
 scenes_app = typer.Typer(no_args_is_help=True, help="Benchmark suites and scenes.")
@@ -34,6 +58,19 @@ err = Console(stderr=True)
 
 EXIT_NOT_EXECUTABLE = 1
 EXIT_BAD_INPUT = 2
+EXIT_INTERNAL_ERROR = 3
+EXIT_INTERRUPTED = 130
+
+SEED_MAX = 2**32 - 1
+"""Largest seed accepted on the command line (numpy's and torch's seeding take at most 32 and 64 bits)."""
+
+SeedOption = dict(min=0, max=SEED_MAX)
+"""Range of every seed option: a negative or huge seed is a usage error (exit 2), not a traceback deep inside."""
+
+
+def _esc(value: object) -> str:
+    """``value`` as text safe to print through rich: ``parts[peg_1]`` and ``[bold]x.json`` print as they are."""
+    return escape(str(value))
 
 
 @app.callback()
@@ -44,30 +81,45 @@ def _root(
     ctx.obj = {"debug": debug}
 
 
-def _load_scene(path: Path) -> Scene:
-    """Load a Scene file; a suite file given by mistake gets an error that says so."""
+def _validate(path: Path, data: Any, model: type[M]) -> M:
+    """Validate parsed JSON as ``model``; a schema problem is one line naming the file and the field."""
     try:
-        head = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
-        head = None  # load_model reports these with file, line and column
-    if isinstance(head, dict) and "scenes" in head and "parts" not in head:
+        return model.model_validate(data)
+    except ValidationError as e:
+        raise InputError(f"{path}: {describe_validation_error(e)}") from None
+
+
+def _load_scene(path: Path) -> Scene:
+    """Load a Scene file (bounded, strict UTF-8, finite numbers); a suite file given by mistake is named as such."""
+    data = read_json(path)
+    if isinstance(data, dict) and "scenes" in data and "parts" not in data:
         raise InputError(f"{path}: this is a suite file, not a scene; use 'pegboard scenes export' to split it")
-    return load_model(path, Scene)
+    return _validate(path, data, Scene)
+
+
+def _suite(name: str) -> Suite:
+    """A committed suite by its registered name (never a path)."""
+    try:
+        return load_suite(name)
+    except KeyError as e:
+        raise InputError(str(e.args[0])) from None
+
+
+def _check_suite_name(name: str, option: str = "suite") -> str:
+    if name not in SUITES:
+        raise InputError(f"{option}: unknown suite {name!r}; known: {', '.join(SUITES)}")
+    return name
 
 
 def _find_scene(ref: str) -> Scene:
     """A scene from a JSON file path, or ``SUITE/ID`` / a bare scene id looked up in the committed suites."""
     path = Path(ref)
-    if path.suffix == ".json" or path.exists():
+    if path.suffix == ".json" or os.path.lexists(path):
         return _load_scene(path)
     suite_name, _, scene_id = ref.rpartition("/")
-    names = [suite_name] if suite_name else list(SUITES)
+    names = [_check_suite_name(suite_name, ref)] if suite_name else list(SUITES)
     for name in names:
-        try:
-            suite = load_suite(name)
-        except KeyError as e:
-            raise InputError(str(e)) from None
-        for scene in suite.scenes:
+        for scene in _suite(name).scenes:
             if scene.id == scene_id:
                 return scene
     raise InputError(f"{ref}: no such scene file, and no scene with that id in suites {', '.join(names)}")
@@ -75,53 +127,71 @@ def _find_scene(ref: str) -> Scene:
 
 def _load_plan(path: Path, scene: Scene) -> tuple[list[PlanStep], list[str | None]]:
     """Read a GlobalPlan, a LocalPlan, or a bare JSON list of steps; check it names only scene parts."""
-    try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    raw = read_json(path)
     steps: list[PlanStep]
     gids: list[str | None]
     if isinstance(raw, dict) and "steps" in raw:
-        plan = load_model(path, GlobalPlan)
+        plan = _validate(path, raw, GlobalPlan)
         if plan.scene_id != scene.id:
             raise InputError(f"{path}: scene_id: plan is for scene {plan.scene_id!r}, not {scene.id!r}")
         steps, gids = [s.step for s in plan.steps], [s.gid for s in plan.steps]
     elif isinstance(raw, dict) and "nodes" in raw:
-        local = load_model(path, LocalPlan)
+        local = _validate(path, raw, LocalPlan)
         order = local.topological_order()
         steps, gids = order, [f"{local.pair_id}::{s.id}" for s in order]
-    else:
+    elif isinstance(raw, list):
         try:
             steps = TypeAdapter(list[PlanStep]).validate_python(raw)
         except ValidationError as e:
             raise InputError(f"{path}: {describe_validation_error(e)}") from None
         gids = [None] * len(steps)
+    else:
+        raise InputError(f"{path}: expected a GlobalPlan, a LocalPlan or a list of steps, got {type(raw).__name__}")
     problems = unknown_references(scene, steps)
     if problems:
         raise InputError(f"{path}: {problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
     return steps, gids
 
 
+def _check_dir(path: Path, option: str) -> Path:
+    """A directory option (``--run-dir``, ``--cache-dir``): an existing writable directory, or one that can be made."""
+    shown = f"{option} {path}"
+    if not os.fspath(path):
+        raise OutputError(f"{option}: empty path")
+    if os.path.lexists(path):
+        if not path.is_dir():
+            raise OutputError(f"{shown}: exists and is not a directory")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise OutputError(f"{shown}: directory is not writable")
+        return path
+    existing = path.absolute().parent
+    while not os.path.lexists(existing) and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise OutputError(f"{shown}: {existing} is not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OutputError(f"{shown}: cannot create it in {existing} (permission denied)")
+    return path
+
+
 def _print_report(report: CheckReport) -> None:
     verdict = "[bold green]EXECUTABLE[/]" if report.executable else "[bold red]NOT EXECUTABLE[/]"
-    out.print(f"dry run of {report.step_count} steps on scene {report.scene_id}: {verdict}")
+    out.print(f"dry run of {report.step_count} steps on scene {_esc(report.scene_id)}: {verdict}")
     for e in report.errors:
-        out.print(f"  [red]error[/] {e}")
+        out.print(f"  [red]error[/] {_esc(e)}")
     for u in report.unmet:
         where = u.gid or f"step {u.step_index}"
-        out.print(f"  [red]FAIL[/] {where} {u.step}: unmet {', '.join(u.missing)}")
+        out.print(f"  [red]FAIL[/] {_esc(where)} {_esc(u.step)}: unmet {_esc(', '.join(u.missing))}")
     for g in report.goals:
         mark = "[green]assembled[/]" if g.met else "[red]not assembled[/]"
-        out.print(f"  goal {g.pair_id} {g.token}: {mark}")
+        out.print(f"  goal {_esc(g.pair_id)} {_esc(g.token)}: {mark}")
 
 
 def _print_scene(scene: Scene) -> None:
-    out.print(f"[bold]{scene.id}[/]  {scene.dependency.value}  variants: {', '.join(v.value for v in scene.variants)}")
-    out.print(
-        f"task ({scene.task.mode.value}): [italic]{scene.task.instruction}[/] -> {', '.join(scene.task.selected_pairs)}"
-    )
+    out.print(f"[bold]{_esc(scene.id)}[/]  {scene.dependency.value}  "
+              f"variants: {', '.join(v.value for v in scene.variants)}")
+    out.print(f"task ({scene.task.mode.value}): [italic]{_esc(scene.task.instruction)}[/] -> "
+              f"{_esc(', '.join(scene.task.selected_pairs))}")
     parts = Table("part", "kind", "shape", "size", "mm", "x, y, z (m)", "yaw", "state", box=None)
     for p in scene.parts:
         state = []
@@ -132,29 +202,28 @@ def _print_scene(scene: Scene) -> None:
         if p.mounted_on:
             state.append(f"mounted on {p.mounted_on}")
         parts.add_row(
-            p.id,
+            _esc(p.id),
             p.kind.value,
             p.shape.value,
             p.size.value,
             f"{p.nominal_mm:g}",
             f"{p.pose.x_m:.3f}, {p.pose.y_m:.3f}, {p.pose.z_m:.3f}",
             f"{p.pose.yaw_deg:g}",
-            "; ".join(state),
+            _esc("; ".join(state)),
         )
     out.print(parts)
     pairs = Table("pair", "type", "male", "female", "goal", box=None)
     for pair in scene.pairs:
-        pairs.add_row(
-            pair.id, pair.type.value, pair.male, pair.female, "yes" if pair.id in scene.task.selected_pairs else ""
-        )
+        pairs.add_row(_esc(pair.id), pair.type.value, _esc(pair.male), _esc(pair.female),
+                      "yes" if pair.id in scene.task.selected_pairs else "")
     out.print(pairs)
 
 
 def _print_plan(plan: GlobalPlan) -> None:
     table = Table("#", "gid", "step", box=None)
     for i, s in enumerate(plan.steps, 1):
-        table.add_row(str(i), s.gid, s.step.describe())
-    out.print(f"[bold]{plan.planner}[/] global plan for {plan.scene_id}: {len(plan.steps)} steps")
+        table.add_row(str(i), _esc(s.gid), _esc(s.step.describe()))
+    out.print(f"[bold]{_esc(plan.planner)}[/] global plan for {_esc(plan.scene_id)}: {len(plan.steps)} steps")
     out.print(table)
 
 
@@ -173,11 +242,11 @@ def actions() -> None:
     for schema_ in ACTION_TABLE.values():
         roles = ", ".join(f"{r.name}:{r.source.value}{'' if r.required else '?'}" for r in schema_.roles)
         table.add_row(
-            schema_.name.value,
-            roles,
-            " ".join(map(str, schema_.pre)),
-            " ".join(map(str, schema_.add)),
-            " ".join(map(str, schema_.delete)),
+            _esc(schema_.name.value),
+            _esc(roles),
+            _esc(" ".join(map(str, schema_.pre))),
+            _esc(" ".join(map(str, schema_.add))),
+            _esc(" ".join(map(str, schema_.delete))),
         )
     out.print(table)
 
@@ -206,13 +275,15 @@ def oracle(
     output: Annotated[Path | None, typer.Option("--out", "-o", help="Also write the GlobalPlan here.")] = None,
 ) -> None:
     """Print the oracle's minimal global plan for a scene."""
+    if output is not None:
+        check_writable(output, inputs=[scene_file], parents=True)
     scene = _load_scene(scene_file)
     try:
         plan = global_plan(scene)
     except OracleError as e:
-        raise InputError(str(e)) from None
+        raise InputError(f"{scene_file}: {e}") from None
     if output is not None:
-        atomic_write_text(output, plan.model_dump_json(indent=2) + "\n")
+        atomic_write_text(output, plan.model_dump_json(indent=2) + "\n", inputs=[scene_file])
     if as_json:
         out.print_json(plan.model_dump_json())
     else:
@@ -226,10 +297,10 @@ def scenes_list(suite: Annotated[str, typer.Argument(help=f"Suite: {', '.join(SU
     table = Table("scene", "dependency", "pairs", "task", "variants", box=None)
     for scene in s.scenes:
         table.add_row(
-            scene.id,
+            _esc(scene.id),
             scene.dependency.value,
             str(len(scene.goal_pairs)),
-            scene.task.instruction,
+            _esc(scene.task.instruction),
             ", ".join(v.value for v in scene.variants),
         )
     out.print(table)
@@ -244,13 +315,15 @@ def scenes_show(scene: Annotated[str, typer.Argument(help="Scene file, SUITE/ID 
 @scenes_app.command("export")
 def scenes_export(
     suite: Annotated[str, typer.Argument(help="Suite name.")],
-    directory: Annotated[Path, typer.Argument(help="Output directory (one JSON file per scene).")],
+    directory: Annotated[Path, typer.Argument(help="Output directory (one JSON file per scene), new or empty.")],
+    replace: Annotated[bool, typer.Option("--replace", help="Replace a non-empty directory as a whole.")] = False,
 ) -> None:
-    """Write one JSON file per scene of a suite."""
+    """Write one JSON file per scene of a suite (all of them or, after any failure or Ctrl-C, none)."""
     s = _suite(suite)
-    for scene in s.scenes:
-        atomic_write_text(directory / f"{scene.id}.json", scene.model_dump_json(indent=2) + "\n")
-    out.print(f"wrote {len(s.scenes)} scenes to {directory}")
+    with atomic_write_dir(directory, replace=replace) as tmp:
+        for scene in s.scenes:
+            (tmp / f"{scene.id}.json").write_text(scene.model_dump_json(indent=2) + "\n", encoding="utf-8")
+    out.print(f"wrote {len(s.scenes)} scenes to {_esc(directory)}")
 
 
 @scenes_app.command("stats")
@@ -265,32 +338,34 @@ def scenes_stats(
         return
     table = Table("statistic", "value", box=None)
     for key, value in stats.items():
-        table.add_row(key, json.dumps(value) if isinstance(value, dict) else str(value))
+        table.add_row(_esc(key), _esc(json.dumps(value) if isinstance(value, dict) else value))
     out.print(table)
 
 
 @scenes_app.command("generate")
 def scenes_generate(
     suite: Annotated[str, typer.Argument(help=f"Suite: {', '.join(SUITES)}.")],
-    seed: Annotated[int | None, typer.Option(help="Seed (default: the suite's documented seed).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed (default: the suite's documented seed).", **SeedOption)] = None,
     output: Annotated[
         Path | None, typer.Option("--out", "-o", help="Where to write (default: the committed copy).")
     ] = None,
 ) -> None:
     """Regenerate a suite from its seed and write it (default: over the committed copy)."""
-    if suite not in SUITES:
-        raise InputError(f"unknown suite {suite!r}; known: {', '.join(SUITES)}")
-    target = output or suite_path(suite)
+    _check_suite_name(suite)
+    target = check_writable(output or suite_path(suite), parents=True)
     s = generate_suite(suite, seed)
     atomic_write_text(target, suite_json(s))
-    out.print(f"wrote suite {suite} ({len(s.scenes)} scenes, seed {s.seed}) to {target}")
+    out.print(f"wrote suite {_esc(suite)} ({len(s.scenes)} scenes, seed {s.seed}) to {_esc(target)}")
 
 
-def _suite(name: str) -> Suite:
+def _check_llm(llm: str | None) -> None:
+    """Resolve ``--llm`` (and the LLM config file and environment) before any work: a bad name is exit 2."""
+    from pegboard.llm import LLMConfigError, make_llm
+
     try:
-        return load_suite(name)
-    except KeyError as e:
-        raise InputError(str(e).strip("'\"")) from None
+        make_llm(llm)  # builds the backend object only; nothing is loaded or contacted
+    except (LLMConfigError, ValueError) as e:
+        raise InputError(f"--llm {llm or '(configured default)'}: {e}") from None
 
 
 @app.command()
@@ -311,7 +386,10 @@ def demo(
     from pegboard.evaluation.pipeline import Pipeline
     from pegboard.evaluation.stages import c0_config, default_registry
 
+    if cache_dir is not None:
+        _check_dir(cache_dir, "--cache-dir")
     s = _find_scene(scene)
+    _check_llm(None)
     _print_scene(s)
     out.print()
     stage_cache = StageCache(cache_dir or Path(tempfile.mkdtemp(prefix="pegboard-demo-")))
@@ -319,15 +397,16 @@ def demo(
     result = Pipeline(c0_config(), default_registry(), stage_cache).run(s, run_dir=run_dir)
     for local, aug in zip(result.local_plans.plans, result.augmented.plans, strict=True):
         steps = " -> ".join(n.describe() for n in local.topological_order())
-        out.print(f"D  {local.pair_id} ({local.source.value}, {len(local.attempts)} LLM attempt(s)): {steps}")
+        out.print(f"D  {_esc(local.pair_id)} ({local.source.value}, {len(local.attempts)} LLM attempt(s)): "
+                  f"{_esc(steps)}")
         for attempt in local.attempts:
             for line in (*attempt.fail, *attempt.guide):
-                out.print(f"     attempt {attempt.index}: {line}", highlight=False)
+                out.print(f"     attempt {attempt.index}: {_esc(line)}", highlight=False)
         added = [n.describe() for n in aug.nodes if n.id in aug.supportive_added]
         if added:
-            out.print(f"S    + supportive: {', '.join(added)}")
+            out.print(f"S    + supportive: {_esc(', '.join(added))}")
     if result.global_plan is None or result.report is None:
-        out.print(f"[red]T  no global plan[/]: {result.error}")
+        out.print(f"[red]T  no global plan[/]: {_esc(result.error)}")
         return
     out.print()
     _print_plan(result.global_plan)
@@ -343,7 +422,7 @@ def demo(
         out.print()
         out.print("X  executing in the simulated UR3 cell (MuJoCo) on the pipeline's observation ...")
         run_execute(scene_file, plan_file, observation_file=observation_file)
-    out.print(f"stage artifacts in {run_dir}")
+    out.print(f"stage artifacts in {_esc(run_dir)}")
 
 
 def _stage_cache_dir() -> Path:
@@ -358,7 +437,7 @@ def plan(
     as_json: Annotated[bool, typer.Option("--json", help="Print the GlobalPlan as JSON.")] = False,
     run_dir: Annotated[Path | None, typer.Option(help="Write stage artifacts here (default runs/SCENE).")] = None,
     cache_dir: Annotated[Path | None, typer.Option(help="Stage cache for replay (default: user cache).")] = None,
-    perception_seed: Annotated[int, typer.Option(help="Seed of the perception stand-in.")] = 0,
+    perception_seed: Annotated[int, typer.Option(help="Seed of the perception stand-in.", **SeedOption)] = 0,
 ) -> None:
     """Plan a scene with C0: perception -> LLM local graphs -> JS-Trans -> TOPO, then dry-run on the truth.
 
@@ -369,10 +448,14 @@ def plan(
     from pegboard.evaluation.stages import c0_config, default_registry
     from pegboard.llm import LLMError
 
+    if task is not None and not task.strip():
+        raise InputError("--task: empty instruction")
     s = _find_scene(scene)
+    _check_llm(llm)
+    target = _check_dir(run_dir or Path("runs") / s.id, "--run-dir")
+    stage_dir = _check_dir(cache_dir or _stage_cache_dir(), "--cache-dir")
     config = c0_config(llm=llm, perception_seed=perception_seed)
-    pipeline = Pipeline(config, default_registry(), StageCache(cache_dir or _stage_cache_dir()))
-    target = run_dir or Path("runs") / s.id
+    pipeline = Pipeline(config, default_registry(), StageCache(stage_dir))
     try:
         result = pipeline.run(s, instruction=task, run_dir=target)
     except (PipelineError, LLMError) as e:
@@ -383,22 +466,40 @@ def plan(
         out.print_json(result.global_plan.model_dump_json())
     else:
         replayed = ", ".join(k for k, v in result.replayed.items() if v) or "none"
-        out.print(f"[bold]{s.id}[/]: [italic]{task or s.task.instruction}[/] (stages replayed from cache: {replayed})")
+        out.print(f"[bold]{_esc(s.id)}[/]: [italic]{_esc(task or s.task.instruction)}[/] "
+                  f"(stages replayed from cache: {replayed})")
         for local, aug in zip(result.local_plans.plans, result.augmented.plans, strict=True):
             attempts = len(local.attempts)
             steps = " -> ".join(n.describe() for n in local.topological_order())
-            out.print(f"  [bold]{local.pair_id}[/] ({local.source.value}, {attempts} attempt(s)): {steps}")
+            out.print(f"  [bold]{_esc(local.pair_id)}[/] ({local.source.value}, {attempts} attempt(s)): {_esc(steps)}")
             added = [n.describe() for n in aug.nodes if n.id in aug.supportive_added]
             if added:
-                out.print(f"      + supportive: {', '.join(added)}")
+                out.print(f"      + supportive: {_esc(', '.join(added))}")
         if result.global_plan is not None:
             _print_plan(result.global_plan)
         else:
-            out.print(f"[red]no global plan[/]: {result.error}")
+            out.print(f"[red]no global plan[/]: {_esc(result.error)}")
         if result.report is not None:
             _print_report(result.report)
-        out.print(f"stage artifacts in {target}")
+        out.print(f"stage artifacts in {_esc(target)}")
     raise typer.Exit(0 if result.report is not None and result.report.executable else EXIT_NOT_EXECUTABLE)
+
+
+def _check_outputs(outputs: dict[str, Path | None], inputs: Sequence[Path | None]) -> None:
+    """Check every output option up front: writable, not an input, and no two options naming one file."""
+    given = {name: path for name, path in outputs.items() if path is not None}
+    real_inputs = [p for p in inputs if p is not None]
+    for name, path in given.items():
+        try:
+            check_writable(path, inputs=real_inputs, parents=True)
+        except OutputError as e:
+            raise OutputError(f"{name}: {e}") from None
+    seen: dict[str, str] = {}
+    for name, path in given.items():
+        key = os.path.realpath(path)
+        if key in seen:
+            raise OutputError(f"{name} {path}: is also the path of {seen[key]}")
+        seen[key] = name
 
 
 @app.command()
@@ -407,7 +508,7 @@ def execute(
     plan_file: Annotated[Path, typer.Argument(help="GlobalPlan JSON file.")],
     video: Annotated[Path | None, typer.Option(help="Record an mp4 (cell and wrist cameras).")] = None,
     trace: Annotated[Path | None, typer.Option(help="Write the tick-by-tick trace and F/T stream (JSON).")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of sensor noise.")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of sensor noise.", **SeedOption)] = 0,
     observation: Annotated[Path | None, typer.Option(
         "--observation", help="Observation JSON the plan was made from (default: the oracle observation).")] = None,
     repair: Annotated[bool, typer.Option("--repair/--no-repair",
@@ -416,12 +517,21 @@ def execute(
     """Execute a global plan as a behaviour tree of force-aware skills in the simulated UR3 cell.
 
     The robot side sees only the Observation and the plan; the scene builds the simulated cell and judges.
-    Exit 0 when every goal pair ends assembled in the simulator's true state, 1 when not.
+    Exit 0 when every goal pair ends assembled in the simulator's true state, 1 when not. ``--trace`` and
+    ``--video`` are checked before the simulation and appear together, whole, only when the run completes.
     """
     from pegboard.execution.commands import execute as run_execute
 
-    result = run_execute(scene_file, plan_file, video=video, trace=trace, seed=seed, observation_file=observation,
-                         repair=repair)
+    inputs = [p for p in (scene_file, plan_file, observation) if p is not None]
+    _check_outputs({"--video": video, "--trace": trace}, inputs)
+    _load_scene(scene_file)  # the scene and plan files are read with the same limits and messages as elsewhere
+    _validate(plan_file, read_json(plan_file), GlobalPlan)
+    with ExitStack() as stack:
+        # Both outputs go to temp files renamed only when the whole run (simulation and encoding) succeeded.
+        tmp_video = stack.enter_context(atomic_output(video, inputs=inputs, keep_suffix=True)) if video else None
+        tmp_trace = stack.enter_context(atomic_output(trace, inputs=inputs)) if trace else None
+        result = run_execute(scene_file, plan_file, video=tmp_video, trace=tmp_trace, seed=seed,
+                             observation_file=observation, repair=repair)
     raise typer.Exit(0 if result.success else EXIT_NOT_EXECUTABLE)
 
 
@@ -432,9 +542,48 @@ def bt_command(
     png: Annotated[Path | None, typer.Option(help="Also render a PNG (needs Graphviz).")] = None,
 ) -> None:
     """Render the behaviour tree compiled from a global plan."""
-    from pegboard.execution.commands import bt as render_bt
+    import shutil
 
-    render_bt(plan_file, dot=dot, png=png)
+    from pegboard.execution.bt import render_dot, render_text
+    from pegboard.execution.executor import tree_for
+
+    _check_outputs({"--dot": dot, "--png": png}, [plan_file])
+    if png is not None and shutil.which("dot") is None:
+        raise InputError("--png needs Graphviz's `dot` on PATH")
+    plan_ = _validate(plan_file, read_json(plan_file), GlobalPlan)
+    root = tree_for(plan_)
+    out.print(render_text(root), markup=False, highlight=False)
+    if dot is not None:
+        atomic_write_text(dot, render_dot(root), inputs=[plan_file])
+    if png is not None:
+        import py_trees
+
+        graph = py_trees.display.dot_tree(root)
+        with atomic_output(png, inputs=[plan_file], keep_suffix=True) as tmp:
+            graph.write(str(tmp), format="png")
+
+
+_CHECKPOINT_FILES = frozenset({"config.json", "weights.pt", "metrics.json"})
+"""What ``train jstrans`` writes; a directory holding anything else is not replaced."""
+
+
+@contextmanager
+def _checkpoint_dir(target: Path) -> Iterator[Path]:
+    """A temp directory that replaces the checkpoint ``target`` whole on success (weights and config together)."""
+    if os.path.isdir(target) and not os.path.islink(target):
+        try:
+            names = {entry.name for entry in os.scandir(target)}
+        except OSError as e:
+            raise OutputError(f"--out {target}: cannot read directory ({e.strerror or e})") from None
+        foreign = sorted(names - _CHECKPOINT_FILES)
+        if foreign:
+            raise OutputError(f"--out {target}: holds files that are not a JS-Trans checkpoint "
+                              f"({', '.join(foreign[:3])}); refusing to replace it")
+    try:
+        with atomic_write_dir(target, replace=True) as tmp:
+            yield tmp
+    except OutputError as e:
+        raise OutputError(f"--out {e}") from None
 
 
 @train_app.command("jstrans")
@@ -442,25 +591,57 @@ def train_jstrans(
     out_dir: Annotated[
         Path | None, typer.Option("--out", "-o", help="Where to write (default: the shipped copy).")
     ] = None,
-    seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
+    seed: Annotated[int, typer.Option(help="Training seed.", **SeedOption)] = 0,
     features: Annotated[str, typer.Option(help="Feature kind: js (paper S0) or logit (A3.2).")] = "js",
 ) -> None:
-    """Train JS-Trans on the train split and write weights + Table V metrics (reproduces the shipped model)."""
-    from pegboard.planning.augment.commands import train_jstrans as run_training
+    """Train JS-Trans on the train split and write weights + Table V metrics (reproduces the shipped model).
 
-    metrics = run_training(out_dir, seed=seed, feature_kind=features)
+    The output directory is checked before training and replaced whole (weights, config and metrics together).
+    """
+    from pegboard.planning.augment import FeatureKind
+    from pegboard.planning.augment.commands import train_jstrans as run_training
+    from pegboard.planning.augment.network import shipped_model_dir
+
+    try:
+        FeatureKind(features)
+    except ValueError:
+        raise InputError(f"--features: unknown feature kind {features!r}; "
+                         f"known: {', '.join(k.value for k in FeatureKind)}") from None
+    with _checkpoint_dir(out_dir or shipped_model_dir()) as tmp:
+        metrics = run_training(tmp, seed=seed, feature_kind=features)
     out.print_json(json.dumps({k: v for k, v in metrics.items() if k != "paper_s0"}))
+
+
+def _load_checkpoint(model_dir: Path) -> Any:
+    """Load a JS-Trans checkpoint directory; anything missing or corrupt is one line naming it (exit 2)."""
+    import pickle
+
+    from pegboard.planning.augment.network import CONFIG_FILE, JSTransModel
+
+    if not model_dir.is_dir():
+        raise InputError(f"--model {model_dir}: not a directory (expected a JS-Trans checkpoint directory)")
+    read_json(model_dir / CONFIG_FILE)  # bounded, strict parse first: a hostile config is refused cleanly
+    try:
+        return JSTransModel.load(model_dir)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RuntimeError, EOFError,
+            pickle.UnpicklingError) as e:
+        detail = str(e).splitlines()[0] if str(e) else ""
+        raise InputError(f"--model {model_dir}: not a usable JS-Trans checkpoint "
+                         f"({type(e).__name__}: {detail[:200]})") from None
 
 
 @eval_app.command("jstrans")
 def eval_jstrans(
     model_dir: Annotated[Path | None, typer.Option("--model", help="Checkpoint directory.")] = None,
     suite: Annotated[str, typer.Option(help="Suite whose goal pairs to evaluate on.")] = "bench100",
-    seed: Annotated[int, typer.Option(help="Perception seed.")] = 0,
+    seed: Annotated[int, typer.Option(help="Perception seed.", **SeedOption)] = 0,
 ) -> None:
     """Table V metrics of a JS-Trans checkpoint (labels from the oracle)."""
     from pegboard.planning.augment.commands import evaluate_jstrans
 
+    _check_suite_name(suite, "--suite")
+    if model_dir is not None:
+        _load_checkpoint(model_dir)
     out.print_json(json.dumps(evaluate_jstrans(model_dir, suite, seed)))
 
 
@@ -468,17 +649,18 @@ def eval_jstrans(
 def eval_topo(
     suite: Annotated[str, typer.Option(help="Suite to evaluate on.")] = "bench100",
     perception_seed: Annotated[
-        int | None, typer.Option(help="Use the perceived initial state of this perception seed.")
+        int | None, typer.Option(help="Use the perceived initial state of this perception seed.", **SeedOption)
     ] = None,
 ) -> None:
     """Oracle local plans merged by TOPO and each A4 ablation, dry-run on the true scenes."""
     from pegboard.planning.topo.commands import evaluate_oracle_topo
 
+    _check_suite_name(suite, "--suite")
     results = evaluate_oracle_topo(suite, perception_seed=perception_seed)
     table = Table("variant", "success %", "independent", "dependent", "avg unmet", box=None)
     for name, row in results.items():
         table.add_row(
-            name,
+            _esc(name),
             str(row.get("success_rate")),
             str(row.get("independent")),
             str(row.get("dependent")),
@@ -487,19 +669,60 @@ def eval_topo(
     out.print(table)
 
 
-def main() -> None:
-    """Console-script entry point: input errors become one line on stderr and exit code 2."""
-    debug = "--debug" in sys.argv[1:]
+def _split_debug(args: Sequence[str]) -> tuple[bool, list[str]]:
+    """Whether ``--debug`` is given anywhere before a ``--`` separator, and the arguments without it."""
+    rest: list[str] = []
+    debug = False
+    for i, arg in enumerate(args):
+        if arg == "--":
+            rest.extend(args[i:])
+            break
+        if arg == "--debug":
+            debug = True
+        else:
+            rest.append(arg)
+    return debug, rest
+
+
+def _one_line(text: str) -> str:
+    """A message on one line (a message with line breaks, e.g. a tool's stderr, is joined with ' | ')."""
+    return " | ".join(line.strip() for line in text.splitlines() if line.strip()) or text
+
+
+def _fail(message: str, code: int, debug: bool) -> None:
+    if debug:
+        traceback.print_exc()
+    err.print(f"[bold red]error:[/] {_esc(_one_line(message))}", highlight=False, soft_wrap=True)
+    sys.exit(code)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console-script entry point: bad input is one line on stderr and exit 2 (see the module docstring).
+
+    ``--debug`` anywhere before ``--`` adds the traceback; the exit code stays the same.
+    """
+    debug, args = _split_debug(sys.argv[1:] if argv is None else argv)
     try:
-        app()
+        code = app(args=args, prog_name="pegboard", standalone_mode=False)
     except InputError as e:
-        if debug:
-            raise
-        err.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True, markup=True)
+        _fail(str(e), EXIT_BAD_INPUT, debug)
+    except NoArgsIsHelpError as e:
+        e.show()
         sys.exit(EXIT_BAD_INPUT)
-    except KeyboardInterrupt:
-        err.print("interrupted")
-        sys.exit(130)
+    except UsageError as e:
+        hint = f" (see '{e.ctx.command_path} --help')" if e.ctx is not None else ""
+        _fail(e.format_message() + hint, EXIT_BAD_INPUT, debug)
+    except typer.TyperException as e:  # click's other errors (a file it could not open, ...)
+        _fail(e.format_message(), EXIT_BAD_INPUT, debug)
+    except (KeyboardInterrupt, typer.Abort):
+        err.print("interrupted", highlight=False)
+        sys.exit(EXIT_INTERRUPTED)
+    except Exception as e:  # a bug: say so in one line, never as exit 1 (which is a verdict)
+        _fail(f"internal error: {type(e).__name__}: {e} (rerun with --debug for the traceback)",
+              EXIT_INTERNAL_ERROR, debug)
+    if code == EXIT_INTERRUPTED:  # typer turns Ctrl-C inside a command into Exit(130)
+        err.print("interrupted", highlight=False)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":
