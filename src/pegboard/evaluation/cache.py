@@ -14,6 +14,7 @@ import hashlib
 import json
 import logging
 from collections.abc import Mapping, Sequence
+from importlib import metadata
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -49,6 +50,55 @@ def cache_key(stage: str, config: Mapping[str, Any], inputs: Sequence[CacheInput
     }
     blob = json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+"""The ``pegboard`` package directory whose files make up a stage's code version."""
+
+STAGE_PACKAGES = {"P": "perception", "D": "planning/decompose", "S": "planning/augment", "T": "planning/topo"}
+"""Each pipeline stage's own package; stages never import each other, so a stage's code is every module of the
+package except the other stages' packages (and the CLI and execution, which no stage imports)."""
+
+NEVER_STAGE_CODE = ("cli.py", "execution")
+
+STAGE_DATA = {"D": ("data/prompts",), "S": ("data/models",)}
+"""Package data a stage reads: D's few-shot prompt file, S's shipped JS-Trans checkpoint (weights and config)."""
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def code_version(stage: str, root: Path = PACKAGE_ROOT) -> dict[str, Any]:
+    """What identifies a stage's code and shipped data in its cache key.
+
+    ``package``: the installed pegboard version. ``source``: SHA-256 over the relative path and bytes of each of
+    the stage's ``.py`` files (see :data:`STAGE_PACKAGES`), which is the same in every clone of a commit and in an
+    installed wheel, and also changes with uncommitted edits (a git sha would not). ``data``: SHA-256 of each
+    data file the stage reads (:data:`STAGE_DATA`), e.g. ``data/models/jstrans/weights.pt`` for S.
+    """
+    excluded = [root / p for s, p in STAGE_PACKAGES.items() if s != stage] + [root / p for p in NEVER_STAGE_CODE]
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        if any(path == e or e in path.parents for e in excluded):
+            continue
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+        digest.update(hashlib.sha256(path.read_bytes()).digest())
+    data = {
+        path.relative_to(root).as_posix(): _sha256(path)
+        for folder in STAGE_DATA.get(stage, ())
+        for path in sorted((root / folder).rglob("*"))
+        if path.is_file()
+    }
+    try:
+        version: str | None = metadata.version("pegboard")
+    except metadata.PackageNotFoundError:
+        version = None
+    return {"package": version, "source": digest.hexdigest(), "data": data}
 
 
 class StageCache:

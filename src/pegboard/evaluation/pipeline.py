@@ -13,6 +13,7 @@ stage entry (writes are atomic) and resumes from them.
 from __future__ import annotations
 
 import importlib
+import inspect
 import logging
 import time
 from collections.abc import Callable, Mapping
@@ -23,7 +24,7 @@ from typing import Any, Protocol, TypeVar
 from pydantic import BaseModel
 
 from pegboard.evaluation.association import associate, translate_global_plan
-from pegboard.evaluation.cache import StageCache, cache_key
+from pegboard.evaluation.cache import StageCache, cache_key, code_version
 from pegboard.io import write_model
 from pegboard.model import CheckReport, GlobalPlan, LocalPlanSet, Observation, Scene
 from pegboard.world import check_global_plan
@@ -152,6 +153,35 @@ class Pipeline:
         self.config = config
         self.registry = registry
         self.cache = cache
+        self._key_configs: dict[str, dict[str, Any]] = {}
+
+    def key_config(self, stage: str) -> dict[str, Any]:
+        """Everything that identifies a stage's computation in its cache key (computed once per pipeline).
+
+        The backend name and its options with the backend's own defaults filled in; the stage's code version
+        (:func:`~pegboard.evaluation.cache.code_version`: package version, source digest, data file hashes such as
+        the JS-Trans weights); and, for a backend with an ``llm`` option, the resolved language-model configuration
+        (:func:`pegboard.llm.registry.describe_llm`: backend, URL, model, route, limits after the config file and
+        environment), so pointing the same ``--llm`` name at another endpoint recomputes stage D.
+        """
+        if stage not in self._key_configs:
+            choice = self.config.choice(stage)
+            target = self.registry.resolve(stage, choice.backend)
+            options: dict[str, Any] = dict(choice.options)
+            try:
+                parameters = inspect.signature(target).parameters
+            except (TypeError, ValueError):  # a builtin without a signature: only the given options are known
+                parameters = {}  # type: ignore[assignment]
+            for parameter in parameters.values():
+                if parameter.name not in options and isinstance(parameter.default, str | int | float | bool):
+                    options[parameter.name] = parameter.default
+            config: dict[str, Any] = {"backend": choice.backend, "options": options, "code": code_version(stage)}
+            if "llm" in parameters:
+                from pegboard.llm.registry import describe_llm
+
+                config["llm"] = describe_llm(options.get("llm"))
+            self._key_configs[stage] = config
+        return self._key_configs[stage]
 
     def _cached(
         self,
@@ -162,7 +192,7 @@ class Pipeline:
         timings: dict[str, float],
         replayed: dict[str, bool],
     ) -> M:
-        key = cache_key(stage, self.config.choice(stage).key_config(), inputs)
+        key = cache_key(stage, self.key_config(stage), inputs)
         hit = self.cache.get(stage, key, model)
         if hit is not None:
             timings[stage], replayed[stage] = 0.0, True

@@ -24,11 +24,13 @@ Config file (JSON, or TOML when it ends in ``.toml``), found at ``--llm-config``
 from __future__ import annotations
 
 import importlib
+import inspect
 import json
 import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -87,7 +89,7 @@ class LLMRegistry:
         factory = getattr(importlib.import_module(module_name), attr)
         try:
             backend = factory(**{**spec.defaults, **options})
-        except TypeError as err:
+        except (TypeError, ValueError) as err:
             raise LLMConfigError(f"LLM backend {name!r}: bad options {sorted(options)}: {err}") from err
         return backend
 
@@ -183,3 +185,45 @@ def make_llm(
     read_dirs = [packaged_cache_dir()] if use_packaged_cache and packaged_cache_dir() != write_dir else []
     mode = CacheMode(cache_mode or environ.get(ENV_CACHE_MODE) or CacheMode.READ_WRITE)
     return CachedBackend(backend, ResponseCache(write_dir, read_dirs), mode=mode)
+
+
+_IDENTITY_TYPES = (str, int, float, bool, type(None))
+
+
+def describe_llm(
+    name: str | None = None,
+    *,
+    config_path: Path | None = None,
+    env: Mapping[str, str] | None = None,
+    registry: LLMRegistry | None = None,
+) -> dict[str, Any]:
+    """What :func:`make_llm` would build, as plain JSON, without building it (no model load, no network).
+
+    The backend name and every constructor option after the config file and environment overrides, with the
+    constructor's defaults filled in (the base URL, model, route, structured-output style, limits): what a stage
+    cache key must hold so that pointing the same ``--llm`` name at another endpoint or model recomputes.
+    Callables (an injected ``sleep``) are left out; the API key never appears, only its variable's name.
+    """
+    environ = os.environ if env is None else env
+    config = load_config(config_path, env=environ)
+    backend_name, options = resolve_backend(name, config=config, env=environ)
+    specs = (registry or default_registry()).specs
+    if backend_name not in specs:
+        raise LLMConfigError(f"unknown LLM backend {backend_name!r}; known: {', '.join(sorted(specs))}")
+    spec = specs[backend_name]
+    module_name, _, attr = spec.entry_point.partition(":")
+    factory = getattr(importlib.import_module(module_name), attr)
+    resolved: dict[str, Any] = {}
+    for parameter in inspect.signature(factory).parameters.values():
+        if parameter.default is not inspect.Parameter.empty:
+            resolved[parameter.name] = parameter.default
+    resolved.update(spec.defaults)
+    resolved.update(options)
+    described = {
+        key: (value.value if isinstance(value, Enum) else value)
+        for key, value in resolved.items()
+    }
+    return {
+        "backend": backend_name,
+        "options": {k: v for k, v in sorted(described.items()) if isinstance(v, _IDENTITY_TYPES)},
+    }
