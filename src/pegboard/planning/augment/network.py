@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from pegboard.io import InputError, atomic_write_text, read_json
 from pegboard.model import SUPPORTIVE_ACTIONS
 from pegboard.planning.augment.features import INPUT_DIM, FeatureKind, Reference
 
@@ -100,13 +101,19 @@ class JSTransModel:
         return self.probabilities(x) > tau
 
     def save(self, directory: Path) -> None:
-        """Write ``weights.pt`` and ``config.json`` (atomically: temp file, then rename)."""
+        """Write ``weights.pt`` and ``config.json``, each atomically (a temp file renamed on success and removed
+        on failure), the config last so that it always names the weights' hash."""
         directory.mkdir(parents=True, exist_ok=True)
         weights = directory / WEIGHTS_FILE
-        tmp = weights.with_suffix(".tmp")
         state = {k: v.detach().clone().contiguous() for k, v in self.net.state_dict().items()}
-        torch.save(state, tmp)
-        tmp.replace(weights)
+        # torch names the archive inside the file after the file's stem, so the temp file keeps the stem
+        # ("weights.tmp"): the same bytes, and so the same sha256, as every earlier checkpoint.
+        tmp = weights.with_suffix(".tmp")
+        try:
+            torch.save(state, tmp)
+            tmp.replace(weights)
+        finally:
+            tmp.unlink(missing_ok=True)
         meta = {
             "net": asdict(self.net_config),
             "feature_kind": self.feature_kind.value,
@@ -121,8 +128,11 @@ class JSTransModel:
     @classmethod
     def load(cls, directory: Path) -> JSTransModel:
         """Read a checkpoint directory written by :meth:`save`."""
-        meta = json.loads((directory / CONFIG_FILE).read_text(encoding="utf-8"))
-        cfg = NetConfig(**meta["net"])
+        meta = read_json(directory / CONFIG_FILE)
+        try:
+            cfg = NetConfig(**meta["net"])
+        except (KeyError, TypeError) as err:
+            raise InputError(f"{directory / CONFIG_FILE}: not a JS-Trans config ({err})") from err
         net = JSTransNet(cfg)
         state = torch.load(directory / WEIGHTS_FILE, map_location="cpu", weights_only=True)
         net.load_state_dict(state)
@@ -138,10 +148,8 @@ class JSTransModel:
 
 
 def write_json(path: Path, data: object) -> None:
-    """Write JSON atomically (temp file, then rename), sorted keys, trailing newline."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    """Write JSON atomically (:func:`pegboard.io.atomic_write_text`), sorted keys, trailing newline."""
+    atomic_write_text(path, json.dumps(data, indent=1, sort_keys=True) + "\n")
 
 
 def shipped_model_dir() -> Path:
