@@ -180,3 +180,21 @@ def test_plan_replays_every_stage_on_the_second_run(tmp_path: Path) -> None:
     plan = GlobalPlan.model_validate_json(second.stdout)
     assert plan.planner == "topo" and plan.scene_id == "b100_d06"
     assert {p.name for p in (tmp_path / "run").iterdir()} >= {"observation.json", "global_plan.json", "check.json"}
+
+
+def test_a_run_whose_language_model_never_answered_is_flagged() -> None:
+    from pegboard.cli import _llm_failed_everywhere
+    from pegboard.model import ActionName, Attempt, LocalPlan, PlanSource
+    from pegboard.world.actions import step_for
+
+    nodes = [step_for(ActionName.LOCALIZE, "peg01", "v1")]
+    dead = Attempt(index=1, fail=["FAIL: Output malformed: the language model failed: connection reset"])
+    malformed = Attempt(index=1, fail=["FAIL: Output malformed: expected a JSON object"])
+
+    def plan(attempt: Attempt, source: PlanSource = PlanSource.FALLBACK) -> LocalPlan:
+        return LocalPlan(pair_id="p", nodes=nodes, source=source, attempts=[attempt])
+
+    assert _llm_failed_everywhere([plan(dead), plan(dead)])
+    assert not _llm_failed_everywhere([plan(dead), plan(malformed)])  # the model answered once, badly
+    assert not _llm_failed_everywhere([plan(dead), plan(dead, PlanSource.LLM)])
+    assert not _llm_failed_everywhere([LocalPlan(pair_id="p", nodes=nodes, source=PlanSource.FALLBACK)])

@@ -34,7 +34,7 @@ from pegboard.io import (
     read_json,
     user_cache_dir,
 )
-from pegboard.model import ARTIFACTS, CheckReport, GlobalPlan, LocalPlan, PlanStep, Scene, Suite
+from pegboard.model import ARTIFACTS, CheckReport, GlobalPlan, LocalPlan, PlanSource, PlanStep, Scene, Suite
 from pegboard.scenes import SUITES, generate_suite, load_suite, suite_json, suite_path, suite_stats
 from pegboard.world import ACTION_TABLE, OracleError, dry_run, global_plan, unknown_references
 
@@ -460,6 +460,11 @@ def plan(
         result = pipeline.run(s, instruction=task, run_dir=target)
     except (PipelineError, LLMError) as e:
         raise InputError(str(e)) from None
+    if _llm_failed_everywhere(result.local_plans.plans):
+        # Not a bad input, and the plan may still be executable (every pair got the fallback template), but a
+        # run that never heard from its language model must not look like one that did.
+        err.print(f"warning: the language model failed on every call of every pair ({_esc(llm or 'configured')});"
+                  " every local plan is the fallback template")
     if as_json:
         if result.global_plan is None:
             raise InputError(f"no global plan: {result.error}")
@@ -694,6 +699,14 @@ def _fail(message: str, code: int, debug: bool) -> None:
         traceback.print_exc()
     err.print(f"[bold red]error:[/] {_esc(_one_line(message))}", highlight=False, soft_wrap=True)
     sys.exit(code)
+
+
+def _llm_failed_everywhere(plans: Sequence[LocalPlan]) -> bool:
+    """Every pair fell back after attempts that all failed in the language model itself (no answer at all)."""
+    attempts = [a for p in plans for a in p.attempts]
+    return bool(attempts) and all(p.source is PlanSource.FALLBACK for p in plans) and all(
+        any("the language model failed" in line for line in a.fail) for a in attempts
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> None:
