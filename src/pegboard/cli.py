@@ -705,8 +705,7 @@ def _llm_failed_everywhere(plans: Sequence[LocalPlan]) -> bool:
     """Every pair fell back after attempts that all failed in the language model itself (no answer at all)."""
     attempts = [a for p in plans for a in p.attempts]
     return bool(attempts) and all(p.source is PlanSource.FALLBACK for p in plans) and all(
-        any("the language model failed" in line for line in a.fail) for a in attempts
-    )
+        a.llm_failed for a in attempts)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

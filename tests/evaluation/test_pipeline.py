@@ -10,7 +10,7 @@ import pytest
 from pegboard.evaluation.association import associate, translate_local_plan
 from pegboard.evaluation.cache import StageCache
 from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, StageChoice, StageRegistry
-from pegboard.model import GlobalPlan, GlobalStep, LocalPlanSet, Observation, Scene
+from pegboard.model import LLM_FAILED, Attempt, GlobalPlan, GlobalStep, LocalPlanSet, Observation, PlanSource, Scene
 from pegboard.perception import NoisyTruthPerception
 from pegboard.world import local_plan
 
@@ -23,6 +23,7 @@ class FakeStages:
         self.scene = scene
         self.calls: dict[str, int] = {"P": 0, "D": 0, "S": 0, "T": 0}
         self.interrupt_s = False
+        self.llm_down = False
 
     def p(self, scene: Scene, **options: Any) -> Observation:
         self.calls["P"] += 1
@@ -33,6 +34,9 @@ class FakeStages:
         # A planner speaks perception's instance ids: the oracle's plans, renamed into them.
         to_instance = {part: inst for inst, part in associate(observation, self.scene).items()}
         plans = [translate_local_plan(local_plan(self.scene, p), to_instance) for p in self.scene.goal_pairs]
+        if self.llm_down:  # what stage D records when the backend never answered: a fallback after a failed round
+            failed = Attempt(index=1, fail=[f"FAIL: Output malformed: {LLM_FAILED}: connection reset"])
+            plans = [p.model_copy(update={"source": PlanSource.FALLBACK, "attempts": [failed]}) for p in plans]
         return LocalPlanSet(scene_id=observation.scene_id, stage="D", plans=plans)
 
     def s(self, plans: LocalPlanSet, observation: Observation, **_: Any) -> LocalPlanSet:
@@ -141,3 +145,15 @@ def test_no_llm_and_oracle_rows_of_stage_d(tmp_path: Path) -> None:
     ids = {i.id for i in oracle.observation.instances}
     assert all(n.target in ids for p in oracle.local_plans.plans for n in p.nodes)
     assert len(oracle.local_plans.plans) == len(scene.goal_pairs)
+
+
+def test_local_plans_made_while_the_language_model_was_down_are_not_cached(tmp_path: Path, s0_ref_scene: Scene) -> None:
+    fakes = FakeStages(s0_ref_scene)
+    fakes.llm_down = True
+    _pipeline(fakes, tmp_path).run(s0_ref_scene)
+    fakes.llm_down = False
+    again = _pipeline(fakes, tmp_path).run(s0_ref_scene)
+    # The endpoint is back: stage D is asked again (and so are the stages after it), P replays.
+    assert fakes.calls["D"] == 2 and fakes.calls["S"] == 2 and again.replayed["P"] and not again.replayed["D"]
+    _pipeline(fakes, tmp_path).run(s0_ref_scene)
+    assert fakes.calls["D"] == 2  # an answered run is cached as usual

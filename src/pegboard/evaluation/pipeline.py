@@ -61,6 +61,12 @@ class TopoStage(Protocol):
     def __call__(self, plans: LocalPlanSet, observation: Observation, **options: Any) -> GlobalPlan: ...
 
 
+def _transient(value: object) -> bool:
+    """Whether a stage output depends on a passing outage and must not be cached: local plans made while the
+    language model gave no answer (a later run with the endpoint back must ask it, not replay the fallbacks)."""
+    return isinstance(value, LocalPlanSet) and any(a.llm_failed for p in value.plans for a in p.attempts)
+
+
 class PipelineError(RuntimeError):
     """A stage failed for a reason that is the input's or the configuration's, not a crash."""
 
@@ -200,7 +206,8 @@ class Pipeline:
         start = time.perf_counter()
         value = compute()
         timings[stage], replayed[stage] = time.perf_counter() - start, False
-        self.cache.put(stage, key, value)
+        if not _transient(value):
+            self.cache.put(stage, key, value)
         return value
 
     def run(self, scene: Scene, *, instruction: str | None = None, run_dir: Path | None = None) -> SceneResult:

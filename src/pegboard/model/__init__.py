@@ -19,6 +19,7 @@ from pegboard.model.observation import (
 )
 from pegboard.model.plan import (
     BASIC_ACTIONS,
+    LLM_FAILED,
     SUPPORTIVE_ACTIONS,
     ActionName,
     Attempt,
@@ -74,6 +75,7 @@ __all__ = [
     "SUPPORTIVE_ACTIONS",
     "ActionName",
     "Artifact",
+    "LLM_FAILED",
     "Attempt",
     "Category",
     "CheckReport",

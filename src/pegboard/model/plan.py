@@ -75,8 +75,17 @@ def topological_steps(steps: list[PlanStep], edges: list[tuple[str, str]]) -> li
     return [by_id[n] for n in order]
 
 
+LLM_FAILED = "the language model failed"
+"""Marker in an attempt's FAIL line when the backend gave no answer at all (unreachable, deadline, bad reply)."""
+
+
 class Attempt(StrictModel):
     """One round of the LLM sanity loop (Algorithm 2)."""
+
+    @property
+    def llm_failed(self) -> bool:
+        """The backend gave no answer in this round (its FAIL line carries :data:`LLM_FAILED`)."""
+        return any(LLM_FAILED in line for line in self.fail)
 
     index: int = Field(ge=1)
     prompt: str | None = None

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from pegboard.llm import LLMBackend, LLMError, LLMUnavailableError
-from pegboard.model import ActionName, Attempt, LocalPlan, PlanSource, PlanStep, WorldState
+from pegboard.model import LLM_FAILED, ActionName, Attempt, LocalPlan, PlanSource, PlanStep, WorldState
 from pegboard.model.decompose import LLMCall
 from pegboard.planning.decompose.parse import FAIL_MALFORMED, parse_plan
 from pegboard.planning.decompose.prompt import (
@@ -151,7 +151,7 @@ def generate_and_validate(
             calls.append(LLMCall(attempt=k, backend=llm.name, model=llm.model, prompt_tokens=0,
                                  completion_tokens=0, latency_s=0.0, error=str(err)))
             attempts.append(Attempt(index=k, prompt=prompt if config.record_prompts else None, response=None,
-                                    fail=[f"{FAIL_BACKEND}: the language model failed: {err}"]))
+                                    fail=[f"{FAIL_BACKEND}: {LLM_FAILED}: {err}"]))
             continue
         guide: list[str] = []
         fail = list(parsed.fail)
