@@ -124,3 +124,23 @@ def test_schema_compiles_to_a_llama_cpp_grammar(peg_case) -> None:  # type: igno
     _, ctx = peg_case
     gbnf = json_schema_to_gbnf(plan_schema("peg_2", "hole_1", ctx.kinds))
     assert "root ::=" in gbnf and '\\"pick\\"' in gbnf
+
+
+def test_the_pair_budget_stops_new_rounds_and_says_so(peg_case) -> None:  # type: ignore[no-untyped-def]
+    import time
+
+    ws, ctx = peg_case
+
+    def slow_wrong(prompt: str) -> str:
+        time.sleep(0.05)
+        return BAD_SKIP_LOCALIZE
+
+    llm = FakeLLM(slow_wrong)
+    out = generate_and_validate(ws, ctx, llm, LoopConfig(pair_deadline_s=0.04))
+    # One round ran (it used up the budget); no second call was made; the fallback says why.
+    assert len(llm.prompts) == 1 and out.plan.source is PlanSource.FALLBACK
+    last = out.plan.attempts[-1]
+    assert last.llm_failed and "budget of 0.04 s ran out after 1 round(s)" in last.fail[0]
+    unbounded = FakeLLM([BAD_SKIP_LOCALIZE])
+    generate_and_validate(ws, ctx, unbounded, LoopConfig(pair_deadline_s=None))
+    assert len(unbounded.prompts) == 5

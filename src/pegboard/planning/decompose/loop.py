@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import time
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -61,6 +62,10 @@ FAIL_BACKEND = FAIL_MALFORMED
 """Prefix of the FAIL: line recorded when the backend raised instead of answering."""
 
 
+PAIR_DEADLINE_S = 300.0
+"""Default per-pair budget: five rounds at the OpenAI-compatible backend's 60 s per-call deadline."""
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     """Knobs of the sanity loop (defaults are the paper's: 5 rounds, a window of 3 histories)."""
@@ -75,6 +80,9 @@ class LoopConfig:
     max_steps: int = MAX_PLAN_STEPS
     record_prompts: bool = True
     fallback: FallbackKind = FallbackKind.CANONICAL
+    pair_deadline_s: float | None = PAIR_DEADLINE_S
+    """Wall-clock budget of one pair's rounds: no new round starts after it (the pair falls back, and the
+    attempt says why). Each call has its own deadline in the backend; this bounds their sum. None: no budget."""
 
 
 @dataclass
@@ -128,7 +136,13 @@ def generate_and_validate(
     history: list[HistoryEntry] = []
     attempts: list[Attempt] = []
     calls: list[LLMCall] = []
+    started = time.monotonic()
     for k in range(1, config.max_rounds + 1):
+        if k > 1 and config.pair_deadline_s is not None and time.monotonic() - started >= config.pair_deadline_s:
+            attempts.append(Attempt(index=k, fail=[
+                f"{FAIL_BACKEND}: {LLM_FAILED}: the pair's budget of {config.pair_deadline_s:g} s ran out "
+                f"after {k - 1} round(s)"]))
+            break
         window = history[-config.history_window:] if config.history_window > 0 else []
         prompt = build_prompt(ws, window)
         temperature = config.first_temperature if k == 1 else config.retry_temperature
