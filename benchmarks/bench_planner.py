@@ -133,6 +133,7 @@ def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | Non
     selection = {"expected": 0, "correct": 0, "missed": 0, "spurious": 0}
     skipped: list[str] = []
     errors: dict[str, str] = {}
+    llm_pairs = llm_dead_pairs = 0
     failures: dict[str, str] = {}
     """Scene id -> why it failed: the first unmet precondition, the first error, or over-selection."""
     task = progress.add_task(f"{row} seed {seed}", total=len(scenes))
@@ -176,6 +177,9 @@ def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | Non
         selection["correct"] += sel.correct
         selection["missed"] += sel.missed
         selection["spurious"] += sel.spurious
+        llm_pairs += sum(1 for lp in result.local_plans.plans if lp.attempts)
+        llm_dead_pairs += sum(1 for lp in result.local_plans.plans
+                              if lp.attempts and all(a.llm_failed for a in lp.attempts))
         finals = {p.pair_id: p for p in result.augmented.plans}
         for lp in result.local_plans.plans:
             try:
@@ -183,6 +187,9 @@ def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | Non
             except KeyError:
                 pass  # a spuriously selected pair: counted by the selection metrics
         progress.advance(task)
+    if llm_pairs and llm_dead_pairs == llm_pairs:
+        progress.console.print(f"[bold red]warning:[/] {row} seed {seed}: the language model failed on every call of "
+                               f"every one of {llm_pairs} pairs; this row measured the fallback, not the model")
     per_scene_success = [100.0 * s.success for s in scene_rows]
     return {
         "row": row,
@@ -195,6 +202,8 @@ def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | Non
         "skipped_not_in_llm_cache": skipped,
         "errors": errors,
         "failures": failures,
+        "llm_pairs": llm_pairs,
+        "llm_failed_every_call_pairs": llm_dead_pairs,
         "wall_seconds": round(time.perf_counter() - started, 1),
     }
 
