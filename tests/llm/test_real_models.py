@@ -117,4 +117,9 @@ def test_openai_backend_against_llama_cpp_server(llama_server: str, tmp_path: Pa
     assert len(first.pairs) == 1 and first.pairs[0].calls and cached.misses >= 1
     misses = cached.misses
     again = decompose_detailed(obs, "largest hexagon peg-in-hole", cached)
-    assert cached.misses == misses and again.plans == first.plans
+    # The same plans; only the attempts' cost records differ (a replayed call is marked cached).
+    def shape(result):  # type: ignore[no-untyped-def]
+        return [(p.nodes, p.edges, p.source, [a.response for a in p.attempts]) for p in result.plans]
+
+    assert cached.misses == misses and shape(again) == shape(first)
+    assert all(c.cached for p in again.pairs for c in p.calls)
