@@ -49,6 +49,7 @@ from pegboard.model import (
 )
 from pegboard.provenance import manifest
 from pegboard.scenes.generator import SceneSpec, generate_scene
+from pegboard.scenes.rename import renamed_parts
 from pegboard.world.actions import (
     ACTION_TABLE,
     COVERING_KEYS,
@@ -187,19 +188,8 @@ def reference_dry_run(scene: Scene, steps: Sequence[PlanStep], *, goals: Sequenc
 
 
 def _prefixed(tile: Scene, prefix: str) -> tuple[list[Part], list[Pair]]:
-    parts: list[Part] = []
-    for part in tile.parts:
-        if part.kind is PartKind.GRIPPER:
-            continue
-        update: dict[str, object] = {"id": prefix + part.id}
-        if part.rests_on:
-            update["rests_on"] = prefix + part.rests_on
-        if part.mounted_on:
-            update["mounted_on"] = prefix + part.mounted_on
-        parts.append(part.model_copy(update=update))
-    pairs = [p.model_copy(update={"id": prefix + p.id, "male": prefix + p.male, "female": prefix + p.female})
-             for p in tile.pairs]
-    return parts, pairs
+    parts, pairs = renamed_parts(tile, lambda pid: prefix + pid, keep_gripper=False)
+    return parts, [p.model_copy(update={"id": prefix + p.id}) for p in pairs]
 
 
 def _tile(k: int, n_pairs: int, seed: int) -> Scene:

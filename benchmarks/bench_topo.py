@@ -39,6 +39,7 @@ from pegboard.planning.topo import TopoConfig, merge
 from pegboard.provenance import manifest
 from pegboard.scenes.catalogue import CATALOGUE
 from pegboard.scenes.generator import SceneSpec, generate_scene
+from pegboard.scenes.rename import renamed_parts
 from pegboard.world.checker import dry_run
 from pegboard.world.oracle import local_plan
 from pegboard.world.state import initial_state, part_kinds
@@ -62,20 +63,10 @@ def _tile(k: int, size: int, *, held: bool, seed: int) -> Scene:
     """Generated tile ``k`` with ids prefixed ``t<k>_`` (and the shared held distractor if ``held``)."""
     tile = generate_scene(SceneSpec(scene_id=f"tile{k}", n_pairs=size, holding_rate=0.0), seed + k)
     prefix = f"t{k}_"
-    parts: list[Part] = []
-    for part in tile.parts:
-        if part.kind is PartKind.GRIPPER:
-            continue
-        update: dict[str, object] = {"id": prefix + part.id}
-        if part.rests_on:
-            update["rests_on"] = prefix + part.rests_on
-        if part.mounted_on:
-            update["mounted_on"] = prefix + part.mounted_on
-        parts.append(part.model_copy(update=update))
+    parts, pairs = renamed_parts(tile, lambda pid: prefix + pid, keep_gripper=False)
+    pairs = [p.model_copy(update={"id": prefix + p.id}) for p in pairs]
     if held:
         parts.append(_held_part())
-    pairs = [p.model_copy(update={"id": prefix + p.id, "male": prefix + p.male, "female": prefix + p.female})
-             for p in tile.pairs]
     gripper = next(p for p in tile.parts if p.kind is PartKind.GRIPPER)
     task = Task(instruction="assemble everything", mode=TaskMode.MACRO, selected_pairs=[p.id for p in pairs])
     return Scene(id=f"tile{k}", seed=tile.seed, parts=[*parts, gripper], pairs=pairs, task=task)

@@ -46,6 +46,7 @@ from pegboard.model import (
 )
 from pegboard.scenes import GenerationError, SceneSpec, generate_scene
 from pegboard.scenes.catalogue import CATALOGUE
+from pegboard.scenes.rename import renamed_parts
 from pegboard.world import check_global_plan, dry_run, global_plan, initial_state, search
 from pegboard.world.actions import ground
 from pegboard.world.goals import goal_spec, prerequisite_closure
@@ -120,16 +121,7 @@ def permuted(scene: Scene, rng: random.Random) -> tuple[Scene, dict[str, str]]:
     rng.shuffle(names)
     rename = dict(zip(movable_ids, names, strict=True))
 
-    def part(p: Part) -> Part:
-        update: dict[str, object] = {"id": rename.get(p.id, p.id)}
-        if p.rests_on:
-            update["rests_on"] = rename[p.rests_on]
-        if p.mounted_on:
-            update["mounted_on"] = rename[p.mounted_on]
-        return p.model_copy(update=update)
-
-    parts = [part(p) for p in scene.parts]
-    pairs = [p.model_copy(update={"male": rename[p.male], "female": rename[p.female]}) for p in scene.pairs]
+    parts, pairs = renamed_parts(scene, rename.__getitem__)
     selected = list(scene.task.selected_pairs)
     rng.shuffle(parts)
     rng.shuffle(pairs)
