@@ -26,10 +26,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from pegboard.io import atomic_write_text
 from pegboard.model import Scene
 from pegboard.planning.topo import merge
+from pegboard.planning.topo.commands import oracle_local_plans
 from pegboard.provenance import manifest
 from pegboard.scenes import load_suite
-from pegboard.world import dry_run, initial_state, local_plan, part_kinds
-from pegboard.world.goals import prerequisite_closure
+from pegboard.world import dry_run, initial_state, part_kinds
 from pegboard.world.oracle import global_plan
 
 RESULTS = Path(__file__).parent / "results"
@@ -41,16 +41,15 @@ def scene_row(scene: Scene) -> dict[str, object]:
     oracle = global_plan(scene)
     oracle_s = time.perf_counter() - started
     oracle_report = dry_run(scene, [s.step for s in oracle.steps])
-    needed = prerequisite_closure(scene)
-    locals_ = [local_plan(scene, p) for p in needed]
+    locals_ = oracle_local_plans(scene)
     started = time.perf_counter()
     merged = merge(locals_, initial_state(scene), part_kinds(scene), scene.id)
     topo_s = time.perf_counter() - started
     topo_report = dry_run(scene, [s.step for s in merged.plan.steps], gids=[s.gid for s in merged.plan.steps])
     return {
         "scene_id": scene.id,
-        "pairs_needed": len(needed),
-        "prerequisites": len(needed) - len(scene.goal_pairs),
+        "pairs_needed": len(locals_),
+        "prerequisites": len(locals_) - len(scene.goal_pairs),
         "oracle_executable": oracle_report.executable,
         "oracle_steps": len(oracle.steps),
         "oracle_s": round(oracle_s, 4),
