@@ -56,6 +56,18 @@ REACH_CHECK_Z_M = (0.03, SAFE_Z_M)
 OFFSCREEN_W = 640
 OFFSCREEN_H = 480
 CELL_CAMERA = "cell_cam"
+OBSERVATION_CAMERA = "overview_rgbd"
+OBSERVATION_WIDTH_PX = 640
+OBSERVATION_HEIGHT_PX = 480
+OBSERVATION_FOCAL_PX = 615.0
+"""D435i colour stream at 640x480: fx = fy of about 615 px (vertical field of view 42.6 degrees)."""
+OBSERVATION_TARGET_M = (0.22, 0.0, 0.0)
+"""The point the observation camera looks at: the middle of the workspace (parts lie at x 0.06-0.42 m,
+|y| <= 0.39 m)."""
+OBSERVATION_DISTANCE_M = 0.90
+OBSERVATION_PITCH_DEG = 35.0
+"""The camera stands in front of the workspace (+X), tilted 35 degrees from straight down, so that it sees a
+held part between the fingers from the side; from straight above the gripper hides it (see execution.render)."""
 
 
 class CellBuildError(ValueError):
@@ -227,6 +239,24 @@ def _add_environment(spec: mujoco.MjSpec) -> None:
     cam.mode = mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY
     cam.targetbody = "ur3_base"
     cam.fovy = 45.0
+    add_observation_camera(spec)
+
+
+def add_observation_camera(spec: mujoco.MjSpec) -> None:
+    """Add the fixed observation camera (the view :mod:`pegboard.execution.render` renders)."""
+    pitch = math.radians(OBSERVATION_PITCH_DEG)
+    target = np.asarray(OBSERVATION_TARGET_M)
+    cam = spec.worldbody.add_camera()
+    cam.name = OBSERVATION_CAMERA
+    cam.pos = list(target + OBSERVATION_DISTANCE_M * np.array([math.sin(pitch), 0.0, math.cos(pitch)]))
+    # MuJoCo cameras look along their -Z with +Y up in the image. A +90 degree turn about Z puts image columns
+    # along table +Y; the tilt about the camera's own X then turns the view back towards the robot.
+    turn = np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])
+    tilt = np.array([math.cos(pitch / 2), math.sin(pitch / 2), 0.0, 0.0])
+    quat = np.zeros(4)
+    mujoco.mju_mulQuat(quat, turn, tilt)
+    cam.quat = list(quat)
+    cam.fovy = math.degrees(2.0 * math.atan(0.5 * OBSERVATION_HEIGHT_PX / OBSERVATION_FOCAL_PX))
 
 
 def build_cell(scene: Scene, *, check_reach: bool = True,
@@ -339,6 +369,23 @@ def _place_in_gripper(cell: Cell, part_id: str) -> None:
     half = handle.geometry.grasp_width_m / 2
     cell.data.qpos[cell.finger_qpos] = min(half, FINGER_HALF_STROKE_M)
     cell.data.ctrl[cell.finger_act] = 0.0
+
+
+def pose_arm(cell: Cell, tcp_m: tuple[float, float, float]) -> None:
+    """Move the arm (kinematically, no simulation) so the TCP points down at ``tcp_m``, carrying a held part.
+
+    Raises :class:`CellBuildError` when the pose is out of reach.
+    """
+    try:
+        q = solve_ik(cell.model, np.array(tcp_m), 0.0, np.array(HOME_Q_RAD))
+    except ReachError as err:
+        raise CellBuildError(f"scene {cell.scene.id}: arm pose {tcp_m} is out of reach: {err}") from None
+    cell.data.qpos[cell.arm_qpos] = q
+    mujoco.mj_forward(cell.model, cell.data)
+    held = cell.scene.held_part
+    if held is not None:
+        _place_in_gripper(cell, held)
+    mujoco.mj_forward(cell.model, cell.data)
 
 
 def wrist_camera_id(cell: Cell) -> int:

@@ -1,0 +1,1 @@
+"""Training of learned perception: rendered data, the detector and the semantic-group model."""
