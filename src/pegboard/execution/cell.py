@@ -371,23 +371,6 @@ def _place_in_gripper(cell: Cell, part_id: str) -> None:
     cell.data.ctrl[cell.finger_act] = 0.0
 
 
-def pose_arm(cell: Cell, tcp_m: tuple[float, float, float]) -> None:
-    """Move the arm (kinematically, no simulation) so the TCP points down at ``tcp_m``, carrying a held part.
-
-    Raises :class:`CellBuildError` when the pose is out of reach.
-    """
-    try:
-        q = solve_ik(cell.model, np.array(tcp_m), 0.0, np.array(HOME_Q_RAD))
-    except ReachError as err:
-        raise CellBuildError(f"scene {cell.scene.id}: arm pose {tcp_m} is out of reach: {err}") from None
-    cell.data.qpos[cell.arm_qpos] = q
-    mujoco.mj_forward(cell.model, cell.data)
-    held = cell.scene.held_part
-    if held is not None:
-        _place_in_gripper(cell, held)
-    mujoco.mj_forward(cell.model, cell.data)
-
-
 def wrist_camera_id(cell: Cell) -> int:
     """Id of the eye-in-hand camera."""
     return int(cell.model.camera(CAMERA_NAME).id)

@@ -7,10 +7,11 @@ the middle of the workspace, in front of it and tilted 35 degrees from straight 
 - with the UR3's 0.5 m reach the wrist cannot rise high enough to see the whole 0.36 m x 0.78 m workspace in
   one 640x480 view (at the cell's observation pose the wrist camera sees about 0.33 m x 0.44 m);
 - from straight above, the gripper hides the part it holds (0 visible pixels on 7 bench100 scenes with a held
-  part); from the tilted view, 64-86 % of it is visible between the fingers.
+  part), and the arm at its observation pose hides 28 % of the part pixels on the table (12 bench100 scenes).
 
-While the camera takes the frame the arm waits folded over its base (:data:`PERCEPTION_TCP_M`), where it hides
-no part: at the cell's observation pose it hides 28 % of the part pixels.
+From the tilted view, with the arm at the cell's observation pose (where execution starts, holding the held part
+where the scene says), the arm hides none of the table parts' pixels and about 260-900 pixels of a held part are
+seen between the fingers (20 train scenes).
 
 Depth is z-depth in millimetres, quantised to 1 mm, with D435i-like noise: Gaussian with a standard deviation
 that grows with the square of the distance (about 2.7 mm at 0.8 m), readings dropped at random and more often on
@@ -35,7 +36,6 @@ from pegboard.execution.cell import (
     OBSERVATION_CAMERA,
     Cell,
     build_cell,
-    pose_arm,
 )
 from pegboard.execution.cell import OBSERVATION_HEIGHT_PX as HEIGHT_PX
 from pegboard.execution.cell import OBSERVATION_WIDTH_PX as WIDTH_PX
@@ -49,10 +49,6 @@ DEPTH_DROPOUT = 0.004
 EDGE_DROPOUT = 0.25
 """Probability of no reading on a depth discontinuity (a step over :data:`EDGE_STEP_MM`)."""
 EDGE_STEP_MM = 15.0
-PERCEPTION_TCP_M = (0.12, 0.0, 0.20)
-"""Where the arm waits while the camera takes the observation: folded over its base, inside the parts' annulus
-(no part lies within 0.16 m of the base), with the gripper in view. At the execution cell's observation pose
-(0.28, 0, 0.30) the arm hides 28 % of the part pixels (12 bench100 scenes, seen from above)."""
 HEADLIGHT_AMBIENT = 0.3
 HEADLIGHT_DIFFUSE = 0.3
 LIGHT_SPECULAR = 0.1
@@ -174,7 +170,6 @@ class ObservationRenderer:
         """
         look = appearance or Appearance()
         cell = build_cell(scene, check_reach=False)
-        pose_arm(cell, PERCEPTION_TCP_M)
         self._apply(cell, look)
         mujoco.mj_forward(cell.model, cell.data)
         renderer = mujoco.Renderer(cell.model, HEIGHT_PX, WIDTH_PX)
