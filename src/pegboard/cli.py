@@ -490,6 +490,68 @@ def plan(
     raise typer.Exit(0 if result.report is not None and result.report.executable else EXIT_NOT_EXECUTABLE)
 
 
+def _find_render_scene(ref: str) -> tuple[Scene, list[Path]]:
+    """The scene to render (as ``_find_scene``, also accepting ``SUITE:ID``) and the input files it came from."""
+    path = Path(ref)
+    suite_name, colon, scene_id = ref.partition(":")
+    if colon and path.suffix != ".json" and not os.path.lexists(path):
+        if suite_name not in SUITES:  # the message quotes ref whole: rich would read 'a:x:' as an emoji code
+            raise InputError(f"unknown suite {suite_name!r} in {ref!r}; known: {', '.join(SUITES)}")
+        for candidate in _suite(suite_name).scenes:
+            if candidate.id == scene_id:
+                return candidate, []
+        raise InputError(f"suite {suite_name} has no scene {scene_id!r} (from {ref!r})")
+    return _find_scene(ref), ([path] if os.path.lexists(path) else [])
+
+
+@app.command("render")
+def render_command(
+    scene: Annotated[str, typer.Argument(help="Scene file, SUITE/ID, SUITE:ID or a scene id.")],
+    output: Annotated[Path, typer.Option("--out", "-o", help="Output directory, new or empty.")],
+    seed: Annotated[int, typer.Option(help="Seed of the depth noise (and of --randomise).", **SeedOption)] = 0,
+    randomise: Annotated[bool, typer.Option(
+        "--randomise/--no-randomise", help="Domain-randomised look (lights, colours, table, camera jitter).")] = False,
+    replace: Annotated[bool, typer.Option("--replace", help="Replace a non-empty output directory whole.")] = False,
+) -> None:
+    """Render a scene from the observation camera: rgb.png, depth.png (16-bit mm), seg.png + seg.json (renderer
+    labels), camera.json and a contact sheet, sheet.png.
+
+    The directory appears whole or not at all. A scene with no part in view is still rendered, with a warning.
+    """
+    import time
+
+    import numpy as np
+
+    from pegboard.execution.cell import CellBuildError
+    from pegboard.execution.render import ObservationRenderer, random_appearance
+    from pegboard.model import PartKind
+    from pegboard.perception.sheet import RENDER_FILES, write_render_files
+
+    s, inputs = _find_render_scene(scene)
+    look = random_appearance(s, np.random.default_rng(seed)) if randomise else None
+    with atomic_write_dir(output, inputs=inputs, replace=replace) as tmp:  # refuses a bad --out before rendering
+        start = time.perf_counter()
+        try:
+            with ObservationRenderer() as renderer:
+                result = renderer.render(s, look, seed=seed, alone_counts=False)
+        except CellBuildError as e:
+            raise InputError(f"{scene}: cannot build the cell to render: {e}") from None
+        elapsed = time.perf_counter() - start
+        write_render_files(tmp, s, result)
+    truth = result.truth
+    kinds = {p.id: p.kind for p in s.parts}
+    unseen = [pid for pid, px in zip(truth.part_ids, truth.visible_px, strict=True)
+              if px == 0 and kinds[pid] is not PartKind.GRIPPER]
+    if len(unseen) == sum(kind is not PartKind.GRIPPER for kind in kinds.values()):
+        err.print(f"warning: no part is in view of the observation camera in scene {_esc(s.id)}; "
+                  "the images show the table and the gripper only", highlight=False, soft_wrap=True)
+    elif unseen:
+        err.print(f"warning: {len(unseen)} part(s) have no visible pixel: {_esc(', '.join(unseen))}",
+                  highlight=False, soft_wrap=True)
+    out.print(f"rendered {_esc(s.id)} in {elapsed:.2f} s ({'randomised' if randomise else 'cell look'}, "
+              f"seed {seed}): {', '.join(RENDER_FILES)} in {_esc(output)}", soft_wrap=True)
+
+
 def _check_outputs(outputs: dict[str, Path | None], inputs: Sequence[Path | None]) -> None:
     """Check every output option up front: writable, not an input, and no two options naming one file."""
     given = {name: path for name, path in outputs.items() if path is not None}
