@@ -10,7 +10,8 @@ the robot side never see the truth, so they never associate.
 
 The association is an optimal assignment (``scipy.optimize.linear_sum_assignment``) on a cost that is the 3-D
 distance between the instance's perceived pose and the part's true pose (XY plus height, so that two parts
-stacked on one spot are told apart by height) plus a size-mismatch term, over category-compatible pairs only.
+stacked on one spot are told apart by height; XY only for the part in the gripper) plus a size-mismatch term, over
+category-compatible pairs only.
 Assignments farther than :data:`ASSOCIATION_GATE_MM` are dropped, so an instance with no true part near it
 (a hallucination) maps to nothing.
 """
@@ -35,6 +36,10 @@ _INFEASIBLE = 1e9
 
 def _cost(inst_pose_mm: tuple[float, float, float], inst_size: float | None, part: Part) -> float:
     px, py, pz = part.pose.x_m * 1000.0, part.pose.y_m * 1000.0, part.pose.z_m * 1000.0
+    if part.in_gripper:
+        # A scene places a held part at a nominal height under the gripper; the cell holds it by its grasp
+        # geometry (a gear tens of millimetres higher than a peg), so only its XY is comparable.
+        pz = inst_pose_mm[2]
     dist = math.dist(inst_pose_mm, (px, py, pz))
     size_term = 0.0
     if inst_size is not None and part.kind is not PartKind.GRIPPER:

@@ -61,8 +61,12 @@ package except the other stages' packages (and the CLI and execution, which no s
 
 NEVER_STAGE_CODE = ("cli.py", "execution")
 
-STAGE_DATA = {"D": ("data/prompts",), "S": ("data/models",)}
-"""Package data a stage reads: D's few-shot prompt file, S's shipped JS-Trans checkpoint (weights and config)."""
+STAGE_EXTRA_CODE = {"P": ("execution/render.py", "execution/cell.py", "execution/geometry.py", "execution/robot.py")}
+"""Modules outside a stage's package that its output depends on: learned P renders the scene with the cell."""
+
+STAGE_DATA = {"D": ("data/prompts",), "S": ("data/models/jstrans",), "P": ("data/models/perception",)}
+"""Package data a stage reads: D's few-shot prompt file, S's shipped JS-Trans checkpoint (weights and config),
+P's shipped perception weights and size calibration."""
 
 
 def _sha256(path: Path) -> str:
@@ -82,9 +86,10 @@ def code_version(stage: str, root: Path = PACKAGE_ROOT) -> dict[str, Any]:
     data file the stage reads (:data:`STAGE_DATA`), e.g. ``data/models/jstrans/weights.pt`` for S.
     """
     excluded = [root / p for s, p in STAGE_PACKAGES.items() if s != stage] + [root / p for p in NEVER_STAGE_CODE]
+    extra = {root / p for p in STAGE_EXTRA_CODE.get(stage, ())}
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
-        if any(path == e or e in path.parents for e in excluded):
+        if path not in extra and any(path == e or e in path.parents for e in excluded):
             continue
         digest.update(path.relative_to(root).as_posix().encode() + b"\0")
         digest.update(hashlib.sha256(path.read_bytes()).digest())

@@ -6,6 +6,8 @@ returns a typed artifact. Heavy imports (torch, llama.cpp) happen inside the ada
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
 from typing import Any
 
 from pegboard.evaluation.pipeline import PipelineConfig, PipelineError, StageChoice, StageRegistry
@@ -17,6 +19,60 @@ def perceive_noisy_truth(scene: Scene, *, profile: str = "finetuned", seed: int 
     from pegboard.perception import NoisyTruthPerception
 
     return NoisyTruthPerception(profile=profile, seed=seed).observe(scene)
+
+
+DETECTORS = ("maskrcnn", "masks")
+"""Detectors of the ``learned`` P backend; ``masks`` is the renderer's masks (an oracle detector, upper bound)."""
+SEMANTIC_STAGES = ("finetuned", "pretrained")
+"""CLIP stages of the ``learned`` P backend; ``pretrained`` is ablation A1."""
+
+
+def perceive_learned(scene: Scene, *, detector: str = "maskrcnn", semantic: str = "finetuned",
+                     seed: int = 0) -> Observation:
+    """P from pixels: render the scene from the observation camera (the simulator's side, the only reader of the
+    scene), then detector -> CLIP semantic groups -> geometry from depth on the frame alone. ``seed`` drives the
+    depth noise of the render. ``detector="masks"`` swaps in the renderer's masks (oracle detector)."""
+    from pegboard.execution.render import ObservationRenderer
+    from pegboard.perception.learned.pipeline import FramePerception
+    from pegboard.perception.oracle import truth_detections
+
+    if detector not in DETECTORS:
+        raise PipelineError(f"unknown detector {detector!r}; known: {', '.join(DETECTORS)}")
+    if semantic not in SEMANTIC_STAGES:
+        raise PipelineError(f"unknown semantic stage {semantic!r}; known: {', '.join(SEMANTIC_STAGES)}")
+    models = _perception_models(detector, semantic)
+    with ObservationRenderer() as renderer:
+        render = renderer.render(scene, seed=seed, alone_counts=False)
+    detections: Any
+    if detector == "masks":
+        detections = truth_detections(scene, render.truth.instance_map, render.truth.part_ids)
+    else:
+        detections = models.detector.detect(render.frame)
+    perception = FramePerception(semantic=models.semantic, calibration=models.calibration,
+                                 backend=f"learned:{detector}:{semantic}")
+    return perception.observe(render.frame, detections, scene_id=scene.id, seed=seed)
+
+
+@dataclass(frozen=True)
+class _PerceptionModels:
+    detector: Any
+    semantic: Any
+    calibration: Any
+
+
+@functools.lru_cache(maxsize=4)
+def _perception_models(detector: str, semantic: str) -> _PerceptionModels:
+    """The shipped perception weights, loaded once per process (read-only after loading)."""
+    from pegboard.perception.learned.pipeline import SizeCalibration
+    from pegboard.perception.learned.semantic import SemanticModel
+
+    det = None
+    if detector == "maskrcnn":
+        from pegboard.perception.learned.detector import MaskRCNNDetector
+
+        det = MaskRCNNDetector.load()
+    return _PerceptionModels(detector=det, semantic=SemanticModel.load(stage=semantic),
+                             calibration=SizeCalibration.load())
 
 
 def perceive_oracle(scene: Scene, **_: Any) -> Observation:
@@ -141,6 +197,7 @@ def default_registry() -> StageRegistry:
     """A fresh registry with every built-in stage backend."""
     registry = StageRegistry()
     registry.register("P", "noisy-truth", perceive_noisy_truth)
+    registry.register("P", "learned", perceive_learned)
     registry.register("P", "oracle", perceive_oracle)  # every P backend is given the scene; this one copies it
     registry.register("D", "llm", decompose_llm)
     registry.register("D", "fallback-only", decompose_fallback_only)

@@ -369,6 +369,15 @@ class NoisyTruthPerception:
         return _Draft(part, instance, seen)
 
 
+def raster_key_of_position(x_m: float, y_m: float, z_m: float) -> tuple[int, float, float]:
+    """The raster key (:func:`_raster_key`) of a table position seen from the stand-in's canonical overview
+    camera, so that perception backends that measure positions (rather than draw boxes) order instances alike."""
+    depth = max(0.05, _CAM_Z_M - z_m)
+    u = _CX_PX + _FOCAL_PX * (y_m - _CAM_Y_M) / depth
+    v = _CY_PX + _FOCAL_PX * (x_m - _CAM_X_M) / depth
+    return _raster_key((u, v, u, v))
+
+
 def _raster_key(box: tuple[float, float, float, float]) -> tuple[int, float, float]:
     """Raster order of a box centre in the image: row band, then column (then row, for exact ties)."""
     u = 0.5 * (box[0] + box[2])

@@ -1,0 +1,173 @@
+"""Geometry from depth: where an instance is, how big it is, how it is turned, and what it rests on.
+
+Everything here reads an :class:`~pegboard.model.frame.RGBDFrame` and a mask, never a Scene. Depth is median
+filtered first (the D435i-like noise is about 3.4 mm per pixel at 0.9 m; a 5x5 median brings it under 1 mm),
+then the mask's pixels are back-projected to table coordinates:
+
+- the *top* is a high percentile of the points' heights, the *bottom* a low one (the tilted camera sees a part's
+  near side down to what it stands on);
+- the top face is the points within :data:`TOP_BAND_MM` of the top; its centre is the instance's position, its
+  width across the narrowest direction (:func:`min_width`) its measured width, and that direction its yaw;
+- ``rests_on`` and ``mounted_on`` come from these measurements alone, through the same geometric rule the
+  stand-in uses (:func:`pegboard.perception.standin.derive_relations`): footprints that overlap with one part's
+  bottom at the other's top, and gears concentric with a carrier that reaches into their bore.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from pegboard.model.frame import DEPTH_INVALID_MM, RGBDFrame
+
+DEPTH_MEDIAN_PX = 5
+TOP_PERCENTILE = 95.0
+PEAK_PERCENTILE = 99.5
+"""The highest point of an instance (a hub gear's stub is a small part of its pixels, so the top misses it)."""
+BOTTOM_PERCENTILE = 3.0
+TOP_BAND_MM = 3.0
+"""Points within this of the top form the top face."""
+MIN_DEPTH_PX = 8
+"""Mask pixels with a depth reading needed to measure an instance."""
+YAW_STEP_DEG = 1.0
+
+
+@dataclass(frozen=True)
+class Measured:
+    """What depth says about one instance (table frame, millimetres and degrees)."""
+
+    x_mm: float
+    y_mm: float
+    top_mm: float
+    bottom_mm: float
+    peak_mm: float
+    top_width_mm: float
+    """Narrowest width of the top face (a peg's diameter or across-flats, a hub gear's stub, a shaft's pin)."""
+    outer_width_mm: float
+    """Narrowest width of everything seen of the instance, projected on the table plane."""
+    top_xy_mm: np.ndarray
+    """The top face's points (N, 2), for the yaw of polygonal parts."""
+
+    def yaw_deg(self, period_deg: float) -> float:
+        """In-plane yaw of a polygon with this symmetry period: the flat normal nearest +X, in
+        [-period/2, period/2)."""
+        return flat_yaw(self.top_xy_mm, period_deg)
+
+
+def filtered_depth_m(frame: RGBDFrame) -> np.ndarray:
+    """Median-filtered depth in metres, NaN where the camera gave no reading."""
+    raw = frame.depth_mm.astype(np.float64)
+    valid = frame.depth_mm != DEPTH_INVALID_MM
+    # Fill holes with the nearest valid reading before filtering, so a hole does not pull the median down.
+    if not valid.all():
+        idx = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
+        raw = raw[tuple(idx)]
+    smooth = ndimage.median_filter(raw, size=DEPTH_MEDIAN_PX) / 1000.0
+    smooth[~valid] = np.nan
+    return smooth
+
+
+def measure(frame: RGBDFrame, depth_m: np.ndarray, mask: np.ndarray) -> Measured | None:
+    """Measure one instance from its mask; None when too few of its pixels have depth."""
+    rows, cols = np.nonzero(mask & np.isfinite(depth_m))
+    if rows.size < MIN_DEPTH_PX:
+        return None
+    pts = frame.camera.back_project(rows, cols, depth_m[rows, cols]) * 1000.0
+    z = pts[:, 2]
+    top = float(np.percentile(z, TOP_PERCENTILE))
+    bottom = float(np.percentile(z, BOTTOM_PERCENTILE))
+    face = pts[z > top - TOP_BAND_MM]
+    if face.shape[0] < 3:
+        face = pts
+    centre = _centre(face[:, :2])
+    return Measured(x_mm=float(centre[0]), y_mm=float(centre[1]), top_mm=top, bottom_mm=bottom,
+                    peak_mm=max(top, float(np.percentile(z, PEAK_PERCENTILE))),
+                    top_width_mm=min_width(face[:, :2]), outer_width_mm=min_width(pts[:, :2]),
+                    top_xy_mm=face[:, :2])
+
+
+def min_width(xy: np.ndarray) -> float:
+    """Narrowest extent of 2-D points over directions (1-degree steps), with the 2nd/98th percentiles as the
+    extent so that a few stray pixels do not widen it."""
+    centred = xy - xy.mean(axis=0)
+    angles = np.radians(np.arange(0.0, 180.0, YAW_STEP_DEG))
+    proj = centred @ np.stack([np.cos(angles), np.sin(angles)])
+    lo, hi = np.percentile(proj, [2.0, 98.0], axis=0)
+    return float((hi - lo).min())
+
+
+def flat_yaw(xy: np.ndarray, period_deg: float) -> float:
+    """Direction (degrees, in [-period/2, period/2)) of the narrowest extent within one symmetry period."""
+    centred = xy - xy.mean(axis=0)
+    angles = np.radians(np.arange(0.0, period_deg, YAW_STEP_DEG))
+    proj = centred @ np.stack([np.cos(angles), np.sin(angles)])
+    lo, hi = np.percentile(proj, [2.0, 98.0], axis=0)
+    yaw = float(np.degrees(angles[int(np.argmin(hi - lo))]))
+    return yaw - period_deg if yaw >= period_deg / 2 else yaw
+
+
+def _centre(xy: np.ndarray) -> np.ndarray:
+    """Centre of a face as the mid-point of its robust extents in X and Y (the mean would lean towards the side
+    of the face the camera sees more densely)."""
+    lo, hi = np.percentile(xy, [2.0, 98.0], axis=0)
+    return np.asarray((lo + hi) / 2.0)
+
+
+def half_width_mm(m: Measured) -> float:
+    """Half the footprint used for overlap tests."""
+    return 0.5 * max(m.outer_width_mm, m.top_width_mm)
+
+
+def distance_mm(a: Measured, b: Measured) -> float:
+    """Centre distance in the table plane."""
+    return math.hypot(a.x_mm - b.x_mm, a.y_mm - b.y_mm)
+
+
+MOUNT_CONCENTRIC_MM = 5.0
+"""A gear is mounted on a carrier whose centre is within this of its own (a bore is 6.5-10.5 mm)."""
+MOUNT_SEAT_MARGIN_MM = 3.0
+"""...whose top reaches at least this far above the gear's bottom (into the bore)..."""
+MOUNT_MAX_PROTRUSION_MM = 10.0
+"""...and not more than this above the gear's top (a shaft pin is flush with a seated gear; a hub stub stands
+4 mm proud of a spur gear seated on it)."""
+
+
+def mounted_on(measured: list[Measured], is_gear: list[bool], is_peg: list[bool]) -> list[int | None]:
+    """For each gear, the index of the carrier it is mounted on (or None), from depth alone.
+
+    A carrier is a peg-category instance (a shaft; only its pin may be visible through the bore, so its own
+    bottom is not used) or a gear whose bottom is below this gear's (the hub gear under a spur gear on its stub).
+    The nearest concentric carrier whose highest point reaches into the bore wins.
+    """
+    out: list[int | None] = [None] * len(measured)
+    for i, a in enumerate(measured):
+        if not is_gear[i]:
+            continue
+        best: tuple[float, int] | None = None
+        for j, b in enumerate(measured):
+            if j == i or not (is_peg[j] or is_gear[j]):
+                continue
+            if is_gear[j] and not b.bottom_mm < a.bottom_mm - MOUNT_SEAT_MARGIN_MM:
+                continue
+            d = distance_mm(a, b)
+            if (d <= MOUNT_CONCENTRIC_MM and b.peak_mm >= a.bottom_mm + MOUNT_SEAT_MARGIN_MM
+                    and b.peak_mm <= a.peak_mm + MOUNT_MAX_PROTRUSION_MM and (best is None or d < best[0])):
+                best = (d, j)
+        if best is not None:
+            out[i] = best[1]
+    return out
+
+
+HIDDEN_CARRIER_MIN_MM = 3.75
+HIDDEN_CARRIER_MAX_MM = 8.0
+"""A gear whose bottom is this high above the table, with nothing seen under it, stands on a hidden carrier: a
+shaft's collar is 4 mm high and the gear hides the shaft completely (1-3 visible pixels). Chosen on val renders
+(60 scenes): measured bottoms of gears on the table 1.3-3.6 mm, of gears on a hidden shaft 3.9-6.3 mm."""
+
+
+def on_hidden_carrier(m: Measured) -> bool:
+    """Whether a gear with no visible support floats at a shaft collar's height (see the constants above)."""
+    return HIDDEN_CARRIER_MIN_MM <= m.bottom_mm <= HIDDEN_CARRIER_MAX_MM

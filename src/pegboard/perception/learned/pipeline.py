@@ -1,0 +1,223 @@
+"""Learned perception: one RGB-D frame in, an Observation out (detector -> semantic groups -> geometry).
+
+:class:`FramePerception` never sees a Scene. Its inputs are the frame and, per instance, a mask and a detector
+category, from either detector:
+
+- ``maskrcnn``: the torchvision Mask R-CNN trained here (:mod:`pegboard.perception.learned.detector`);
+- ``masks``: the renderer's own masks and the scene's categories, an *oracle* detector for upper-bound rows only
+  (built by :func:`pegboard.perception.oracle.truth_detections`, which reads the truth).
+
+Per instance it then takes the semantic-group distributions, logits and image embedding from the CLIP model
+(:mod:`pegboard.perception.learned.semantic`), the pose, size and yaw from depth
+(:mod:`pegboard.perception.learned.geometry`), and ``rests_on`` / ``mounted_on`` from the measured geometry
+(never from the scene). Sizes are snapped to the part catalogue (the CAD library a cell knows, not the scene)
+through a calibration fitted on the train renders (:class:`SizeCalibration`): the measured widths of the top
+face and of the whole instance are matched to each catalogue entry's median widths.
+
+Instances are named and ordered as the stand-in names them (perceived kind + index in raster order of their
+table position, seen from the stand-in's canonical overview), so downstream stages see one id scheme.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from pegboard.model import SEMANTIC_GROUPS, Category, Instance, Observation, PartKind, Pose, Shape
+from pegboard.model.frame import RGBDFrame
+from pegboard.perception.learned.geometry import (
+    Measured,
+    filtered_depth_m,
+    half_width_mm,
+    measure,
+    mounted_on,
+    on_hidden_carrier,
+)
+from pegboard.perception.standin import INSTANCE_ID_FORMAT, SeenPart, derive_relations, raster_key_of_position
+from pegboard.scenes.catalogue import CLEARANCE_MM
+from pegboard.world.perceived import perceived_part
+from pegboard.world.state import SYMMETRY_DEG
+
+log = logging.getLogger(__name__)
+
+MODELS_DIR = Path(__file__).resolve().parents[2] / "data" / "models" / "perception"
+CALIBRATION_FILE = MODELS_DIR / "size_calibration.json"
+TABLE_TOP_TOLERANCE_MM = 6.0
+"""A part whose measured bottom is within this of the table stands on the table (pose z = 0)."""
+
+
+class Detection(Protocol):
+    """What perception needs of a detection (the detector's ``Detection2D`` and the oracle's both fit)."""
+
+    @property
+    def mask(self) -> np.ndarray: ...
+
+    @property
+    def category(self) -> Category: ...
+
+    @property
+    def score(self) -> float: ...
+
+    @property
+    def category_prior(self) -> dict[Category, float]: ...
+
+
+class Semantics(Protocol):
+    """One instance's semantic output."""
+
+    @property
+    def groups(self) -> dict[str, dict[str, float]]: ...
+
+    @property
+    def logits(self) -> dict[str, dict[str, float]]: ...
+
+    @property
+    def embedding(self) -> list[float]: ...
+
+
+class SemanticClassifier(Protocol):
+    """The CLIP stage: per (mask, category) the Table I group distributions."""
+
+    def classify(self, frame: RGBDFrame, items: Sequence[tuple[np.ndarray, Category]]) -> Sequence[Semantics]: ...
+
+
+@dataclass(frozen=True)
+class SizeCalibration:
+    """Per catalogue entry (kind, shape, nominal size, stub): median measured top and outer widths (mm)."""
+
+    entries: tuple[tuple[str, str, float, float | None, float, float], ...]
+
+    @classmethod
+    def load(cls, path: Path = CALIBRATION_FILE) -> SizeCalibration:
+        """Read the shipped calibration (written by ``pegboard train perception``)."""
+        try:
+            rows = json.loads(path.read_text(encoding="utf-8"))["entries"]
+            return cls(tuple((str(r["kind"]), str(r["shape"]), float(r["nominal_mm"]),
+                              None if r["stub_mm"] is None else float(r["stub_mm"]),
+                              float(r["top_width_mm"]), float(r["outer_width_mm"])) for r in rows))
+        except (OSError, KeyError, ValueError, TypeError) as err:
+            raise ValueError(f"{path}: not a size calibration ({err})") from err
+
+    def snap(self, kind: PartKind, shape: Shape, m: Measured) -> tuple[float, float | None]:
+        """(nominal size, stub) of the entry of this kind and shape whose widths are nearest the measurement."""
+        rows = [r for r in self.entries if r[0] == kind.value and r[1] == shape.value]
+        if not rows:
+            return round(m.top_width_mm, 1), None
+        best = min(rows, key=lambda r: (abs(r[4] - m.top_width_mm) + abs(r[5] - m.outer_width_mm), r[2]))
+        return best[2], best[3]
+
+
+@dataclass(frozen=True)
+class FramePerception:
+    """Frame + detections -> Observation (see the module docstring)."""
+
+    semantic: SemanticClassifier
+    calibration: SizeCalibration
+    backend: str
+
+    def observe(self, frame: RGBDFrame, detections: Sequence[Detection], *, scene_id: str,
+                seed: int | None = None) -> Observation:
+        """The Observation of one frame. An empty detection list gives an empty Observation and a warning."""
+        depth = filtered_depth_m(frame)
+        kept: list[tuple[Detection, Measured]] = []
+        for det in detections:
+            m = measure(frame, depth, det.mask)
+            if m is None:
+                log.warning("%s: a %s detection has no usable depth; dropped", scene_id, det.category.value)
+                continue
+            kept.append((det, m))
+        if not kept:
+            log.warning("%s: no part is in view", scene_id)
+            return Observation(scene_id=scene_id, backend=self.backend, seed=seed, instances=[])
+        sem = self.semantic.classify(frame, [(d.mask, d.category) for d, _ in kept])
+        drafts = [self._draft(frame, d, m, s) for (d, m), s in zip(kept, sem, strict=True)]
+        measured = [m for _, m in kept]
+        seen = [SeenPart(category=d.category, x_mm=m.x_mm, y_mm=m.y_mm, half_width_mm=half_width_mm(m),
+                         bottom_mm=m.bottom_mm, top_mm=m.top_mm) for d, m in zip(drafts, measured, strict=True)]
+        rests, _ = derive_relations(seen)
+        mounts = mounted_on(measured, [d.category is Category.GEAR for d in drafts],
+                            [d.category is Category.PEG for d in drafts])
+        rests = [None if mounts[k] is not None else r for k, r in enumerate(rests)]
+        for k in range(len(drafts)):
+            if (drafts[k].category is Category.GEAR and rests[k] is None and mounts[k] is None
+                    and on_hidden_carrier(measured[k])):
+                mounts[k] = len(drafts)
+                drafts.append(hidden_shaft(drafts[k]))
+                measured.append(measured[k])
+                rests.append(None)
+                mounts.append(None)
+        order = sorted(range(len(drafts)), key=lambda k: raster_key_of_position(
+            drafts[k].pose.x_m, drafts[k].pose.y_m, drafts[k].pose.z_m))
+        rank = {k: n for n, k in enumerate(order)}
+        ids = [INSTANCE_ID_FORMAT.format(category=perceived_part(drafts[k]).kind.value, index=rank[k])
+               for k in range(len(drafts))]
+        instances = []
+        for k in order:
+            draft, rest, mount = drafts[k], rests[k], mounts[k]
+            z_m = draft.pose.z_m
+            if draft.score > 0.0 and draft.category is not Category.GRIPPER:
+                z_m = 0.0
+                if rest is not None:
+                    z_m = measured[rest].top_mm / 1000.0
+                elif mount is not None or measured[k].bottom_mm > TABLE_TOP_TOLERANCE_MM:
+                    z_m = measured[k].bottom_mm / 1000.0
+            instances.append(draft.model_copy(update={
+                "id": ids[k],
+                "pose": draft.pose.model_copy(update={"z_m": round(max(0.0, z_m), 4)}),
+                "rests_on": ids[rest] if rest is not None else None,
+                "mounted_on": ids[mount] if mount is not None else None,
+            }))
+        return Observation(scene_id=scene_id, backend=self.backend, seed=seed, instances=instances)
+
+    def _draft(self, frame: RGBDFrame, det: Detection, m: Measured, sem: Semantics) -> Instance:
+        rows, cols = np.nonzero(det.mask)
+        box = (float(cols.min()), float(rows.min()), float(cols.max()) + 1.0, float(rows.max()) + 1.0)
+        unnamed = Instance(id="unnamed", category=det.category, category_prior=dict(det.category_prior),
+                           score=float(min(1.0, max(0.0, det.score))), box_px=box,
+                           pose=Pose(x_m=round(m.x_mm / 1000.0, 4), y_m=round(m.y_mm / 1000.0, 4)),
+                           groups=sem.groups, logits=sem.logits, embedding=list(sem.embedding))
+        if det.category is Category.GRIPPER:
+            return unnamed.model_copy(update={"pose": unnamed.pose.model_copy(
+                update={"z_m": round(m.bottom_mm / 1000.0, 4)})})
+        base = perceived_part(unnamed)
+        size, stub = self.calibration.snap(base.kind, base.shape, m)
+        period = SYMMETRY_DEG.get(base.shape)
+        yaw = round(m.yaw_deg(period), 1) if period is not None else 0.0
+        return unnamed.model_copy(update={
+            "size_mm": size, "stub_mm": stub if base.shape is Shape.HUB_GEAR else None,
+            "pose": unnamed.pose.model_copy(update={"yaw_deg": yaw}),
+        })
+
+
+INFERRED_CONFIDENCE = 0.95
+"""Probability given to the labels of an inferred (not detected) instance."""
+
+
+def hidden_shaft(gear: Instance) -> Instance:
+    """The shaft a gear is inferred to stand on when depth shows it at collar height with nothing seen under it.
+
+    It is marked as inferred by ``score`` 0 (a detection always scores above the detector's threshold), stands at
+    the gear's centre on the table, carries the gear's box, and its size is the gear's bore less the fit
+    clearance. Its labels are the geometry's conclusion at :data:`INFERRED_CONFIDENCE`: a circle peg with a gear
+    shaft, occluded, free.
+    """
+    def dist(group: str, label: str) -> dict[str, float]:
+        labels = SEMANTIC_GROUPS[group].labels
+        rest = (1.0 - INFERRED_CONFIDENCE) / (len(labels) - 1)
+        return {lab: (INFERRED_CONFIDENCE if lab == label else rest) for lab in labels}
+
+    size = None if gear.size_mm is None else round(max(1.0, gear.size_mm - CLEARANCE_MM), 2)
+    return Instance(
+        id="unnamed", category=Category.PEG, category_prior={}, score=0.0, box_px=gear.box_px,
+        pose=Pose(x_m=gear.pose.x_m, y_m=gear.pose.y_m, z_m=0.0), size_mm=size,
+        groups={"peg_identity": dist("peg_identity", "circle peg"),
+                "visibility": dist("visibility", "occluded"),
+                "graspable": dist("graspable", "free"),
+                "gear_shaft_exist": dist("gear_shaft_exist", "with gear shaft")},
+    )
