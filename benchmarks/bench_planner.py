@@ -51,7 +51,7 @@ from pegboard.evaluation.metrics import (
     table3,
 )
 from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, StageChoice
-from pegboard.evaluation.stages import c0_config, default_registry
+from pegboard.evaluation.stages import PERCEPTION_CHOICES, c0_config, default_registry
 from pegboard.io import atomic_write_text
 from pegboard.llm import CacheMissError, packaged_cache_dir
 from pegboard.model import CheckReport, GlobalPlan
@@ -82,9 +82,9 @@ BOOTSTRAP_SEED = 0
 CONFIDENCE = 0.95
 
 
-def row_config(row: str, *, llm: str | None, seed: int) -> PipelineConfig:
-    """The pipeline configuration of a row (C0 with stage D swapped)."""
-    c0 = c0_config(llm=llm, perception_seed=seed)
+def row_config(row: str, *, llm: str | None, seed: int, perception: str = "noisy-truth") -> PipelineConfig:
+    """The pipeline configuration of a row (C0 with stage D swapped; ``perception`` names stage P)."""
+    c0 = c0_config(llm=llm, perception_seed=seed, perception=perception)
     decompose = {
         "C0": c0.decompose,
         "fallback-only": StageChoice("fallback-only", {"fallback": "canonical"}),
@@ -125,9 +125,9 @@ def _ratio(text: str) -> float:
 
 
 def run_row(row: str, seed: int, scenes: list, cache: StageCache, llm: str | None,
-            progress: Progress) -> dict[str, object]:
+            progress: Progress, perception: str = "noisy-truth") -> dict[str, object]:
     """One row on one perception seed: Table II, Table III, pair selection, skipped scenes, timing."""
-    pipeline = Pipeline(row_config(row, llm=llm, seed=seed), default_registry(), cache)
+    pipeline = Pipeline(row_config(row, llm=llm, seed=seed, perception=perception), default_registry(), cache)
     scene_rows: list[SceneMetrics] = []
     pair_rows: list[PairMetrics] = []
     selection = {"expected": 0, "correct": 0, "missed": 0, "spurious": 0}
@@ -231,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", default="0,1,2,3,4", help="perception seeds (comma-separated)")
     parser.add_argument("--c0-seeds", default=None, help="perception seeds for C0 (default: --seeds)")
     parser.add_argument("--llm", default=None, help="LLM backend/profile name (default: configured)")
+    parser.add_argument("--perception", default="noisy-truth", choices=PERCEPTION_CHOICES,
+                        help="stage P: the stand-in, or learned perception from pixels (and its variants)")
     parser.add_argument("--limit", type=int, default=None, help="only the first N scenes")
     parser.add_argument("--covered", action="store_true",
                         help="only the scenes the committed LLM cache covers (its COVERAGE.json), for every row")
@@ -263,10 +265,12 @@ def main(argv: list[str] | None = None) -> int:
     with progress:
         for row in rows:
             for seed in (c0_seeds if row == "C0" else seeds):
-                runs.setdefault(row, []).append(run_row(row, seed, scenes, cache, args.llm, progress))
+                runs.setdefault(row, []).append(run_row(row, seed, scenes, cache, args.llm, progress,
+                                                        args.perception))
     report = {
         "manifest": manifest({"suite": args.suite, "rows": rows, "scenes": [s.id for s in scenes], "llm": args.llm,
-                              "replay": args.replay, "covered_only": args.covered},
+                              "replay": args.replay, "covered_only": args.covered,
+                              "perception": args.perception},
                              {"perception": seeds, "perception_c0": c0_seeds, "bootstrap": BOOTSTRAP_SEED}),
         "suite": args.suite,
         "summary": {row: summarise(r) for row, r in runs.items()},

@@ -27,6 +27,7 @@ from pegboard.io import (
     InputError,
     OutputError,
     atomic_output,
+    atomic_write_bytes,
     atomic_write_dir,
     atomic_write_text,
     check_writable,
@@ -368,14 +369,29 @@ def _check_llm(llm: str | None) -> None:
         raise InputError(f"--llm {llm or '(configured default)'}: {e}") from None
 
 
+DEFAULT_PERCEPTION = "noisy-truth"
+"""Stage P of ``plan`` and ``demo`` unless ``--perception`` says otherwise."""
+
+
+def _check_perception(name: str) -> str:
+    from pegboard.evaluation.stages import PERCEPTION_CHOICES
+
+    if name not in PERCEPTION_CHOICES:
+        raise InputError(f"--perception: unknown choice {name!r}; known: {', '.join(PERCEPTION_CHOICES)}")
+    return name
+
+
 @app.command()
 def demo(
     scene: Annotated[str, typer.Option(help="Scene to demo (SUITE/ID or file).")] = "bench100/b100_d06",
     execute_plan: Annotated[bool, typer.Option("--execute/--no-execute", help="Run the plan in MuJoCo.")] = True,
     cache_dir: Annotated[Path | None, typer.Option(help="Stage cache (default: a fresh temporary one).")] = None,
+    perception: Annotated[str, typer.Option(help="Stage P: learned (from pixels), learned-masks, learned-pretrained "
+                                                 "or noisy-truth.")] = DEFAULT_PERCEPTION,
 ) -> None:
-    """The whole loop on one scene: show it, plan it with C0 (perception stand-in -> embedded LLM -> JS-Trans ->
-    TOPO), check the plan against the truth and the oracle, and execute it in the simulated cell.
+    """The whole loop on one scene: show it, plan it with C0 (perception -> embedded LLM -> JS-Trans -> TOPO),
+    check the plan against the truth and the oracle, and execute it in the simulated cell. With learned
+    perception it also writes the picture of what the camera saw, with the perceived instances drawn on it.
 
     LLM responses for the benchmark scenes ship in the response cache, so the embedded model only runs on a
     cache miss. The exit code is 0 when the demo ran; the verdicts are printed.
@@ -390,11 +406,17 @@ def demo(
         _check_dir(cache_dir, "--cache-dir")
     s = _find_scene(scene)
     _check_llm(None)
+    perception = _check_perception(perception)
     _print_scene(s)
     out.print()
     stage_cache = StageCache(cache_dir or Path(tempfile.mkdtemp(prefix="pegboard-demo-")))
     run_dir = Path(tempfile.mkdtemp(prefix=f"pegboard-demo-{s.id}-"))
-    result = Pipeline(c0_config(), default_registry(), stage_cache).run(s, run_dir=run_dir)
+    result = Pipeline(c0_config(perception=perception), default_registry(), stage_cache).run(s, run_dir=run_dir)
+    out.print(f"P  {_esc(result.observation.backend)}: {len(result.observation.instances)} instances "
+              f"({', '.join(_esc(i.id) for i in result.observation.instances)})")
+    if perception != "noisy-truth":
+        sheet = _camera_picture(s, result.observation, run_dir / "camera.png")
+        out.print(f"   what the camera saw: {_esc(sheet)}")
     for local, aug in zip(result.local_plans.plans, result.augmented.plans, strict=True):
         steps = " -> ".join(n.describe() for n in local.topological_order())
         out.print(f"D  {_esc(local.pair_id)} ({local.source.value}, {len(local.attempts)} LLM attempt(s)): "
@@ -425,6 +447,19 @@ def demo(
     out.print(f"stage artifacts in {_esc(run_dir)}")
 
 
+def _camera_picture(scene: Scene, observation: Any, path: Path) -> Path:
+    """Render the scene's observation frame again (same seed) and draw the perceived instances on it."""
+    from pegboard.execution.render import ObservationRenderer
+    from pegboard.perception.sheet import contact_sheet, png_bytes
+
+    with ObservationRenderer() as renderer:
+        render = renderer.render(scene, seed=observation.seed or 0, alone_counts=False)
+    boxes = [(inst.box_px, inst.id) for inst in observation.instances if inst.score > 0.0]
+    image = contact_sheet(render.frame, boxes=boxes, title=f"{scene.id}: {observation.backend}")
+    atomic_write_bytes(path, png_bytes(image))
+    return path
+
+
 def _stage_cache_dir() -> Path:
     return user_cache_dir() / "stages"
 
@@ -437,7 +472,10 @@ def plan(
     as_json: Annotated[bool, typer.Option("--json", help="Print the GlobalPlan as JSON.")] = False,
     run_dir: Annotated[Path | None, typer.Option(help="Write stage artifacts here (default runs/SCENE).")] = None,
     cache_dir: Annotated[Path | None, typer.Option(help="Stage cache for replay (default: user cache).")] = None,
-    perception_seed: Annotated[int, typer.Option(help="Seed of the perception stand-in.", **SeedOption)] = 0,
+    perception_seed: Annotated[int, typer.Option(help="Seed of the perception stand-in or of the render's depth "
+                                                      "noise.", **SeedOption)] = 0,
+    perception: Annotated[str, typer.Option(help="Stage P: learned (from pixels), learned-masks, learned-pretrained "
+                                                 "or noisy-truth.")] = DEFAULT_PERCEPTION,
 ) -> None:
     """Plan a scene with C0: perception -> LLM local graphs -> JS-Trans -> TOPO, then dry-run on the truth.
 
@@ -454,7 +492,7 @@ def plan(
     _check_llm(llm)
     target = _check_dir(run_dir or Path("runs") / s.id, "--run-dir")
     stage_dir = _check_dir(cache_dir or _stage_cache_dir(), "--cache-dir")
-    config = c0_config(llm=llm, perception_seed=perception_seed)
+    config = c0_config(llm=llm, perception_seed=perception_seed, perception=_check_perception(perception))
     pipeline = Pipeline(config, default_registry(), StageCache(stage_dir))
     try:
         result = pipeline.run(s, instruction=task, run_dir=target)
@@ -677,6 +715,45 @@ def train_jstrans(
     with _checkpoint_dir(out_dir or shipped_model_dir()) as tmp:
         metrics = run_training(tmp, seed=seed, feature_kind=features)
     out.print_json(json.dumps({k: v for k, v in metrics.items() if k != "paper_s0"}))
+
+
+_PERCEPTION_FILES = frozenset({"detector.pt", "detector_metrics.json", "semantic.pt", "semantic_pretrained.pt",
+                               "semantic_metrics.json", "size_calibration.json", "training.json"})
+"""What ``train perception`` writes; a directory holding anything else is not replaced."""
+
+
+@train_app.command("perception")
+def train_perception(
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Where to write (default: the shipped copy).")
+    ] = None,
+    data_dir: Annotated[Path | None, typer.Option("--data", help="Rendered data (default: user cache).")] = None,
+    run_dir: Annotated[Path | None, typer.Option(help="Checkpoints to resume from (default: user cache).")] = None,
+    seed: Annotated[int, typer.Option(help="Training seed.", **SeedOption)] = 0,
+    threads: Annotated[int | None, typer.Option(help="Torch threads (default: torch's choice).", min=1)] = None,
+) -> None:
+    """Render the perception train/val splits, fit the size calibration, train the Mask R-CNN detector and the
+    CLIP semantic model (generic stage, then domain fine-tuning); reproduces the shipped weights.
+
+    Renders and checkpoints are kept, so an interrupted run resumes. The output directory is replaced whole.
+    """
+    from pegboard.perception.learned.pipeline import MODELS_DIR
+    from pegboard.perception.training.run import train_perception as run_training
+
+    target = out_dir or MODELS_DIR
+    if os.path.isdir(target):
+        foreign = sorted({e.name for e in os.scandir(target)} - _PERCEPTION_FILES)
+        if foreign:
+            raise OutputError(f"--out {target}: holds files that are not perception weights "
+                              f"({', '.join(foreign[:3])}); refusing to replace it")
+    data_root = _check_dir(data_dir or user_cache_dir() / "perception" / "data", "--data")
+    runs = _check_dir(run_dir or user_cache_dir() / "perception" / f"run-seed{seed}", "--run-dir")
+    try:
+        with atomic_write_dir(target, replace=True) as tmp:
+            summary = run_training(tmp, data_root=data_root, run_dir=runs, seed=seed, threads=threads)
+    except OutputError as e:
+        raise OutputError(f"--out {e}") from None
+    out.print_json(json.dumps({"wall": summary["wall"], "out": str(target)}))
 
 
 def _load_checkpoint(model_dir: Path) -> Any:

@@ -209,12 +209,31 @@ def default_registry() -> StageRegistry:
     return registry
 
 
+PERCEPTION_CHOICES = ("noisy-truth", "learned", "learned-masks", "learned-pretrained")
+"""Named stage-P choices: the calibrated stand-in; learned perception from pixels (Mask R-CNN + fine-tuned CLIP);
+the same with the renderer's masks as detector (upper bound); and with the generic CLIP stage (ablation A1)."""
+
+
+def perception_choice(name: str, *, profile: str = "finetuned", seed: int = 0) -> StageChoice:
+    """The stage-P choice of a name in :data:`PERCEPTION_CHOICES`; ``seed`` is the stand-in's noise seed or the
+    render's depth-noise seed. ``profile`` is the stand-in's noise profile."""
+    if name == "noisy-truth":
+        return StageChoice("noisy-truth", {"profile": profile, "seed": seed})
+    options = {"learned": ("maskrcnn", "finetuned"), "learned-masks": ("masks", "finetuned"),
+               "learned-pretrained": ("maskrcnn", "pretrained")}
+    if name not in options:
+        raise PipelineError(f"unknown perception {name!r}; known: {', '.join(PERCEPTION_CHOICES)}")
+    detector, semantic = options[name]
+    return StageChoice("learned", {"detector": detector, "semantic": semantic, "seed": seed})
+
+
 def c0_config(
-    *, llm: str | None = None, perception_profile: str = "finetuned", perception_seed: int = 0
+    *, llm: str | None = None, perception_profile: str = "finetuned", perception_seed: int = 0,
+    perception: str = "noisy-truth",
 ) -> PipelineConfig:
-    """The paper's C0 / A0 configuration: P0 -> D0 -> S0 -> T0."""
+    """The paper's C0 / A0 configuration: P0 -> D0 -> S0 -> T0 (``perception`` names stage P's choice)."""
     return PipelineConfig(
-        perception=StageChoice("noisy-truth", {"profile": perception_profile, "seed": perception_seed}),
+        perception=perception_choice(perception, profile=perception_profile, seed=perception_seed),
         decompose=StageChoice("llm", {"llm": llm} if llm else {}),
         augment=StageChoice("jstrans"),
         topo=StageChoice("topo"),

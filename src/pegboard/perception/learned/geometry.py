@@ -1,8 +1,8 @@
 """Geometry from depth: where an instance is, how big it is, how it is turned, and what it rests on.
 
-Everything here reads an :class:`~pegboard.model.frame.RGBDFrame` and a mask, never a Scene. Depth is median
-filtered first (the D435i-like noise is about 3.4 mm per pixel at 0.9 m; a 5x5 median brings it under 1 mm),
-then the mask's pixels are back-projected to table coordinates:
+Everything here reads an :class:`~pegboard.model.frame.RGBDFrame` and a mask, never a Scene. Each instance's
+depth is median filtered over its own pixels (:func:`masked_median`; the D435i-like noise is about 3.4 mm per
+pixel at 0.9 m), then the mask's pixels are back-projected to table coordinates:
 
 - the *top* is a high percentile of the points' heights, the *bottom* a low one (the tilted camera sees a part's
   near side down to what it stands on);
@@ -19,7 +19,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from pegboard.model.frame import DEPTH_INVALID_MM, RGBDFrame
 
@@ -58,24 +57,44 @@ class Measured:
 
 
 def filtered_depth_m(frame: RGBDFrame) -> np.ndarray:
-    """Median-filtered depth in metres, NaN where the camera gave no reading."""
-    raw = frame.depth_mm.astype(np.float64)
-    valid = frame.depth_mm != DEPTH_INVALID_MM
-    # Fill holes with the nearest valid reading before filtering, so a hole does not pull the median down.
-    if not valid.all():
-        idx = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
-        raw = raw[tuple(idx)]
-    smooth = ndimage.median_filter(raw, size=DEPTH_MEDIAN_PX) / 1000.0
-    smooth[~valid] = np.nan
-    return smooth
+    """The frame's depth in metres, NaN where the camera gave no reading (filtering happens per instance, in
+    :func:`measure`, so that no pixel borrows depth from a neighbouring surface)."""
+    depth = frame.depth_mm.astype(np.float64) / 1000.0
+    depth[frame.depth_mm == DEPTH_INVALID_MM] = np.nan
+    return depth
+
+
+def masked_median(depth_m: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Per mask pixel, the median depth of the mask's own valid pixels in its DEPTH_MEDIAN_PX square window
+    (NaN where the window holds none). A 5x5 median brings the ~3.4 mm per-pixel noise under 1 mm; restricting it
+    to the mask keeps a peg over a hole opening from reaching down into the hole."""
+    rows, cols = np.nonzero(mask)
+    r = DEPTH_MEDIAN_PX // 2
+    r0, c0 = max(0, int(rows.min()) - r), max(0, int(cols.min()) - r)
+    r1, c1 = min(mask.shape[0], int(rows.max()) + r + 1), min(mask.shape[1], int(cols.max()) + r + 1)
+    crop = np.where(mask[r0:r1, c0:c1], depth_m[r0:r1, c0:c1], np.nan)
+    padded = np.pad(crop, r, constant_values=np.nan)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, (DEPTH_MEDIAN_PX, DEPTH_MEDIAN_PX))
+    local = windows[rows - r0, cols - c0].reshape(rows.size, -1)
+    out = np.full(rows.size, np.nan)
+    has = np.isfinite(local).any(axis=1)
+    with np.errstate(all="ignore"):
+        out[has] = np.nanmedian(local[has], axis=1)
+    return out
 
 
 def measure(frame: RGBDFrame, depth_m: np.ndarray, mask: np.ndarray) -> Measured | None:
-    """Measure one instance from its mask; None when too few of its pixels have depth."""
-    rows, cols = np.nonzero(mask & np.isfinite(depth_m))
-    if rows.size < MIN_DEPTH_PX:
+    """Measure one instance from its mask and the depth of :func:`filtered_depth_m`; None when too few of its
+    pixels have depth."""
+    if not mask.any():
         return None
-    pts = frame.camera.back_project(rows, cols, depth_m[rows, cols]) * 1000.0
+    all_rows, all_cols = np.nonzero(mask)
+    smooth = masked_median(depth_m, mask)
+    ok = np.isfinite(smooth)
+    if int(ok.sum()) < MIN_DEPTH_PX:
+        return None
+    rows, cols = all_rows[ok], all_cols[ok]
+    pts = frame.camera.back_project(rows, cols, smooth[ok]) * 1000.0
     z = pts[:, 2]
     top = float(np.percentile(z, TOP_PERCENTILE))
     bottom = float(np.percentile(z, BOTTOM_PERCENTILE))
@@ -161,11 +180,12 @@ def mounted_on(measured: list[Measured], is_gear: list[bool], is_peg: list[bool]
     return out
 
 
-HIDDEN_CARRIER_MIN_MM = 3.75
-HIDDEN_CARRIER_MAX_MM = 8.0
+HIDDEN_CARRIER_MIN_MM = 5.5
+HIDDEN_CARRIER_MAX_MM = 12.0
 """A gear whose bottom is this high above the table, with nothing seen under it, stands on a hidden carrier: a
 shaft's collar is 4 mm high and the gear hides the shaft completely (1-3 visible pixels). Chosen on val renders
-(60 scenes): measured bottoms of gears on the table 1.3-3.6 mm, of gears on a hidden shaft 3.9-6.3 mm."""
+(60 scenes): measured bottoms of gears on the table 1.9-5.0 mm, of gears on a hidden shaft 6.0-8.9 mm (the
+measured bottom reads about 3 mm high: the lowest rows of a mask have few neighbours in the median window)."""
 
 
 def on_hidden_carrier(m: Measured) -> bool:
