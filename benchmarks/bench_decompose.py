@@ -8,9 +8,13 @@ rerunning after an interruption continues, and rerunning a finished run replays 
     .venv/bin/python benchmarks/bench_decompose.py --write-coverage [--prune]
 
 ``--write-coverage`` replays every scene of each suite named in ``--suite`` (comma-separated, e.g.
-``bench100,stress``) from the committed cache (perception seed 0) and writes the ids of the scenes it covers
+``bench100,stress,bench100@learned``; ``SUITE@learned`` perceives with learned perception from pixels, the rest
+with the stand-in) from the committed cache (perception seed 0) and writes the ids of the scenes it covers
 completely, per suite, to ``COVERAGE.json`` beside the entries (the committed-cache test replays the bench100
 ones); ``--prune`` also deletes entries no covered scene of those suites uses (stale prompts).
+
+``--perception learned`` records or replays stage D on learned perception's Observations (render, Mask R-CNN,
+CLIP, depth) instead of the stand-in's.
 """
 
 from __future__ import annotations
@@ -18,12 +22,14 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from collections.abc import Callable
 from pathlib import Path
 
 from pegboard.io import atomic_write_text
 from pegboard.llm import CacheMissError, CacheMode, ResponseCache, make_llm, packaged_cache_dir
 from pegboard.llm.cache import CachedBackend
 from pegboard.llm.embedded import EmbeddedLlama
+from pegboard.model import Observation, Scene
 from pegboard.model.decompose import DecomposeResult
 from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.decompose.commands import run_suite
@@ -52,6 +58,8 @@ def main() -> None:
     parser.add_argument("--replay", action="store_true", help="serve only from the cache; a miss is an error")
     parser.add_argument("--perception-profile", default="finetuned", help="noisy-truth stand-in profile")
     parser.add_argument("--perception-seed", type=int, default=0)
+    parser.add_argument("--perception", default="noisy-truth", choices=("noisy-truth", "learned"),
+                        help="stage P: the stand-in, or learned perception from pixels")
     parser.add_argument("--write-coverage", action="store_true", help="write COVERAGE.json of the cache (see above)")
     parser.add_argument("--prune", action="store_true", help="with --write-coverage: delete unused entries")
     args = parser.parse_args()
@@ -67,15 +75,25 @@ def main() -> None:
         logger.info("%s: %d pairs, %d first-try, %.1f s (cache hits %d, misses %d)", result.scene_id,
                     len(result.pairs), first, seconds, llm.hits, llm.misses)
 
-    perceive = NoisyTruthPerception(profile=args.perception_profile, seed=args.perception_seed).observe
+    perceive = _perceiver(args.perception, args.perception_profile, args.perception_seed)
     metrics = run_suite(args.suite, llm, perceive, args.run_dir, scene_ids=args.scenes, limit=args.limit,
                         on_scene=progress)
     report = {"manifest": manifest({"suite": args.suite, "llm": args.llm, "replay": args.replay,
-                                    "perception_profile": args.perception_profile},
+                                    "perception_profile": args.perception_profile,
+                                    "perception": args.perception},
                                    {"perception": args.perception_seed}),
               "measured": metrics.as_dict(), "paper_c0_table_iii": PAPER_C0, "llm": f"{llm.name}/{llm.model}",
               "cache": {"hits": llm.hits, "misses": llm.misses}}
     print(json.dumps(report, indent=1))  # noqa: T201 - a benchmark script reports on stdout
+
+
+def _perceiver(kind: str, profile: str, seed: int) -> Callable[[Scene], Observation]:
+    """Scene -> Observation for a perception kind (``noisy-truth`` or ``learned``)."""
+    if kind == "learned":
+        from pegboard.evaluation.stages import perceive_learned
+
+        return lambda scene: perceive_learned(scene, seed=seed)
+    return NoisyTruthPerception(profile=profile, seed=seed).observe
 
 
 class _RecordingCache(ResponseCache):
@@ -97,18 +115,19 @@ def write_coverage(suites: str, cache_dir: Path, profile: str, seed: int, *, pru
     optionally prune the entries none of them uses."""
     cache = _RecordingCache(cache_dir)
     llm = CachedBackend(EmbeddedLlama(), cache, mode=CacheMode.REPLAY)
-    perception = NoisyTruthPerception(profile=profile, seed=seed)
     covered: dict[str, list[str]] = {}
-    for suite in suites.split(","):
-        covered[suite] = []
+    for spec in suites.split(","):
+        suite, _, kind = spec.partition("@")
+        perceive = _perceiver(kind or "noisy-truth", profile, seed)
+        covered[spec] = []
         for scene in load_suite(suite).scenes:
             try:
-                decompose_detailed(perception.observe(scene), scene.task.instruction, llm)
+                decompose_detailed(perceive(scene), scene.task.instruction, llm)
             except CacheMissError:
                 continue
             except PairSelectionError:
                 pass  # stage D plans nothing for an instruction it rejects: nothing to cover, nothing missing
-            covered[suite].append(scene.id)
+            covered[spec].append(scene.id)
     removed = 0
     if prune:
         for entry in cache_dir.glob("*/*.json"):
