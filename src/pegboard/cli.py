@@ -542,6 +542,40 @@ def _find_render_scene(ref: str) -> tuple[Scene, list[Path]]:
     return _find_scene(ref), ([path] if os.path.lexists(path) else [])
 
 
+@app.command("perceive")
+def perceive(
+    frame_dir: Annotated[Path, typer.Argument(help="Directory with rgb.png, depth.png (16-bit mm) and camera.json.")],
+    output: Annotated[Path, typer.Option("--out", "-o", help="Observation JSON to write.")],
+    detector: Annotated[str, typer.Option(help="maskrcnn (learned).")] = "maskrcnn",
+    semantic: Annotated[str, typer.Option(help="CLIP stage: finetuned or pretrained (ablation A1).")] = "finetuned",
+    scene_id: Annotated[str | None, typer.Option(help="Scene id to record (default: the directory name).")] = None,
+) -> None:
+    """Learned perception on one RGB-D frame from files (as ``pegboard render`` writes them): Mask R-CNN, CLIP
+    semantic groups and geometry from depth, to an Observation. A frame with nothing detected gives an empty
+    Observation and a warning."""
+    from pegboard.perception.frames import read_frame
+
+    if detector != "maskrcnn":
+        raise InputError(f"--detector: unknown detector {detector!r} for image files; known: maskrcnn "
+                         "(the masks oracle needs the renderer's truth)")
+    if semantic not in ("finetuned", "pretrained"):
+        raise InputError(f"--semantic: unknown stage {semantic!r}; known: finetuned, pretrained")
+    check_writable(output, inputs=[frame_dir])
+    frame = read_frame(frame_dir)
+    from pegboard.evaluation.stages import perception_models
+    from pegboard.perception.learned.pipeline import FramePerception
+
+    models = perception_models(detector, semantic)
+    perception = FramePerception(semantic=models.semantic, calibration=models.calibration,
+                                 backend=f"learned:{detector}:{semantic}")
+    observation = perception.observe(frame, models.detector.detect(frame),
+                                     scene_id=scene_id or frame_dir.resolve().name)
+    if not observation.instances:
+        err.print(f"warning: no part is in view in {_esc(frame_dir)}; the Observation is empty")
+    atomic_write_text(output, observation.model_dump_json(indent=1) + "\n", inputs=[frame_dir])
+    out.print(f"{len(observation.instances)} instances -> {_esc(output)}")
+
+
 @app.command("render")
 def render_command(
     scene: Annotated[str, typer.Argument(help="Scene file, SUITE/ID, SUITE:ID or a scene id.")],

@@ -40,7 +40,7 @@ def perceive_learned(scene: Scene, *, detector: str = "maskrcnn", semantic: str 
         raise PipelineError(f"unknown detector {detector!r}; known: {', '.join(DETECTORS)}")
     if semantic not in SEMANTIC_STAGES:
         raise PipelineError(f"unknown semantic stage {semantic!r}; known: {', '.join(SEMANTIC_STAGES)}")
-    models = _perception_models(detector, semantic)
+    models = perception_models(detector, semantic)
     with ObservationRenderer() as renderer:
         render = renderer.render(scene, seed=seed, alone_counts=False)
     detections: Any
@@ -61,7 +61,7 @@ class _PerceptionModels:
 
 
 @functools.lru_cache(maxsize=4)
-def _perception_models(detector: str, semantic: str) -> _PerceptionModels:
+def perception_models(detector: str, semantic: str) -> _PerceptionModels:
     """The shipped perception weights, loaded once per process (read-only after loading)."""
     from pegboard.perception.learned.pipeline import SizeCalibration
     from pegboard.perception.learned.semantic import SemanticModel
