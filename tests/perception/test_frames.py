@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from pegboard.cli import main
 from pegboard.io import InputError
 from pegboard.model.frame import CameraModel, RGBDFrame
