@@ -542,6 +542,55 @@ def _find_render_scene(ref: str) -> tuple[Scene, list[Path]]:
     return _find_scene(ref), ([path] if os.path.lexists(path) else [])
 
 
+@app.command("bench")
+def bench(
+    config: Annotated[str | None, typer.Option("--config", help="Configuration (C0, C1, C2, ..., A4-stage).")] = None,
+    suite: Annotated[str, typer.Option(help="Suite to run.")] = "bench100",
+    out_dir: Annotated[Path, typer.Option("--out", help="Results directory.")] = Path("results"),
+    cache_dir: Annotated[Path | None, typer.Option(help="Stage cache (default: user cache).")] = None,
+    work_dir: Annotated[Path | None, typer.Option(help="Per-scene results to resume from (default: user cache).")
+                        ] = None,
+    replay: Annotated[bool, typer.Option("--replay", help="LLM responses only from the response cache.")] = False,
+    limit: Annotated[int | None, typer.Option(help="Only the first N scenes.", min=1)] = None,
+    list_configs: Annotated[bool, typer.Option("--list", help="List the configurations and exit.")] = False,
+) -> None:
+    """Run (or replay) one configuration over a suite and write results/<config>/<suite>.json and .md, beside
+    the paper's row. Every configuration gets C0's cached stage-P Observations. Resumable after Ctrl-C."""
+    from pegboard.evaluation.bench import CONFIGS, BenchError, run_bench
+    from pegboard.evaluation.cache import StageCache
+
+    if list_configs:
+        for c in CONFIGS.values():
+            state = f"pending: {c.pending}" if c.pending else ("baseline" if c.baseline else "pipeline")
+            out.print(f"{c.name:10s} {_esc(c.description)} [{_esc(state)}]", highlight=False)
+        return
+    if config is None:
+        raise InputError("--config: required (see --list)")
+    if config not in CONFIGS:
+        raise InputError(f"--config: unknown configuration {config!r}; known: {', '.join(CONFIGS)}")
+    if CONFIGS[config].pending:
+        raise InputError(f"--config {config}: cannot run yet ({CONFIGS[config].pending})")
+    scenes = _suite(suite).scenes[:limit] if limit else _suite(suite).scenes
+    target = _check_dir(out_dir, "--out")
+    stage_dir = _check_dir(cache_dir or _stage_cache_dir(), "--cache-dir")
+    work = _check_dir(work_dir or user_cache_dir() / "bench", "--work-dir")
+    if replay:
+        os.environ["PEGBOARD_LLM_CACHE_MODE"] = "replay"
+    try:
+        summary = run_bench(config, scenes, suite, cache=StageCache(stage_dir), work_dir=work, out_dir=target)
+    except BenchError as e:
+        raise InputError(str(e)) from None
+    from pegboard.evaluation.bench import markdown
+
+    skipped = len(summary["skipped"])
+    if replay and skipped and summary["scenes"] == 0:
+        raise InputError(f"--replay: no scene of {suite} is in the LLM response cache for {config} "
+                         f"({skipped} cache misses); run without --replay to record them")
+    if skipped:
+        err.print(f"warning: {skipped} scene(s) skipped, not in the LLM response cache")
+    out.print(_esc(markdown(summary)), highlight=False, soft_wrap=True)
+
+
 @app.command("perceive")
 def perceive(
     frame_dir: Annotated[Path, typer.Argument(help="Directory with rgb.png, depth.png (16-bit mm) and camera.json.")],

@@ -210,6 +210,12 @@ class Pipeline:
             self.cache.put(stage, key, value)
         return value
 
+    def perceive(self, scene: Scene) -> Observation:
+        """Stage P alone, through the cache (what a baseline gets: the same Observation as the pipeline)."""
+        perceive = self.registry.resolve("P", self.config.perception.backend)
+        return self._cached("P", Observation, [scene], lambda: perceive(scene, **self.config.perception.options),
+                            {}, {})
+
     def run(self, scene: Scene, *, instruction: str | None = None, run_dir: Path | None = None) -> SceneResult:
         """Run P, D, S, T on one scene and dry-run the global plan on the true scene.
 
