@@ -72,6 +72,9 @@ SCALING_SEED = 4242
 """Base seed of the scaling tiles (tile k uses seed + k, as bench_topo)."""
 DEFAULT_SCALE_TIMEOUT_S = 60.0
 """Per-call timeout of a scaling run, seconds."""
+DEFAULT_VALIDATE_MAX_PAIRS = 50
+"""Largest scaling scene whose plan is validated: unified-planning's validator evaluates the guard's quantifiers
+over every part at every step; a 100-pair run (plan, dry run, validation) did not finish in ten minutes."""
 CONFIGS: tuple[tuple[str, str], ...] = tuple((e, v) for v in VARIANTS for e in ENGINES)
 """(engine, variant) pairs run per scene."""
 MUTATED_CONFIG = "lama-first/complete"
@@ -123,7 +126,11 @@ def mutation_agreement(model: PddlModel, steps: Sequence[PlanStep], count: int) 
     disagreements: list[str] = []
     cases = mutants(steps, count)
     for label, mutated in cases:
-        up_ok, _ = validate(model, up_plan_from_steps(mutated, model))
+        try:
+            up_ok, _ = validate(model, up_plan_from_steps(mutated, model))
+        except PddlInputError:
+            # Not even expressible as a plan of the problem (align with nothing held binds no ?m): invalid.
+            up_ok = False
         dry_ok, problems = dry_run_on_model(model, mutated)
         valid += up_ok
         if up_ok == dry_ok:
@@ -246,8 +253,10 @@ def tiled_scene(n_pairs: int) -> Scene:
     return Scene(id=f"scale{n_pairs}", seed=SCALING_SEED, parts=[*parts, gripper], pairs=pairs, task=task)
 
 
-def run_scaling(sizes: Sequence[int], timeout_s: float) -> list[dict[str, Any]]:
-    """Both engines (complete model, exact goal pairs, from the truth) on tiled scenes of each size."""
+def run_scaling(sizes: Sequence[int], timeout_s: float, validate_max_pairs: int = DEFAULT_VALIDATE_MAX_PAIRS
+                ) -> list[dict[str, Any]]:
+    """Both engines (complete model, exact goal pairs, from the truth) on tiled scenes of each size; plans of
+    scenes above ``validate_max_pairs`` pairs are dry-run but not validated (the validator is the slow part)."""
     rows: list[dict[str, Any]] = []
     exploded: set[str] = set()
     for n in sizes:
@@ -269,14 +278,22 @@ def run_scaling(sizes: Sequence[int], timeout_s: float) -> list[dict[str, Any]]:
             row.update(status=status, search_s=search_s, solve_s=round(time.perf_counter() - t0, 4),
                        length=len(plan.actions) if plan else None)
             if plan is not None:
-                row["valid_up"], _ = validate(model, plan)
                 steps = steps_from_up_plan(plan, model)
+                t0 = time.perf_counter()
                 row["dry_run_truth"] = check_global_plan(scene, _as_global(scene, steps)).executable
+                row["dry_run_s"] = round(time.perf_counter() - t0, 4)
+                if n <= validate_max_pairs:
+                    t0 = time.perf_counter()
+                    row["valid_up"], _ = validate(model, plan)
+                    row["validate_s"] = round(time.perf_counter() - t0, 4)
+                else:
+                    row["valid_up"] = f"not run (> {validate_max_pairs} pairs)"
             else:
                 exploded.add(engine)
             rows.append(row)
             sys.stdout.write(f"scale n={n:>3} {engine:<12} {status:<20} solve={row['solve_s']:>8.2f}s "
-                             f"search={search_s} len={row['length']}\n")
+                             f"search={search_s} len={row['length']} validate={row.get('validate_s')}s "
+                             f"valid={row.get('valid_up')} dry_run={row.get('dry_run_truth')}\n")
             sys.stdout.flush()
     return rows
 
@@ -298,6 +315,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scale-timeout", type=float, default=DEFAULT_SCALE_TIMEOUT_S)
     parser.add_argument("--mutations", type=int, default=DEFAULT_MUTATIONS,
                         help=f"mutated plans per scene to cross-check the validator ({MUTATED_CONFIG})")
+    parser.add_argument("--scale-validate-max-pairs", type=int, default=DEFAULT_VALIDATE_MAX_PAIRS)
     parser.add_argument("--skip-suite", action="store_true", help="only the scaling run")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
@@ -318,11 +336,12 @@ def main(argv: list[str] | None = None) -> int:
                          f"disagree={val['disagree_up_vs_dry_run']} len_ratio={val['mean_length_ratio_vs_oracle']} "
                          f"median_total={val['median_total_s']}s median_search={val['median_search_s']}s\n")
     sizes = [int(x) for x in args.scaling.split(",")] if args.scaling else []
-    scaling = run_scaling(sizes, args.scale_timeout) if sizes else []
+    scaling = run_scaling(sizes, args.scale_timeout, args.scale_validate_max_pairs) if sizes else []
     if args.json:
         config = {"suite": args.suite, "mutations": args.mutations, "perception": args.perception,
                   "timeout_s": args.timeout,
                   "limit": args.limit, "scaling": sizes, "scale_timeout_s": args.scale_timeout,
+                  "scale_validate_max_pairs": args.scale_validate_max_pairs,
                   "configs": [f"{e}/{v}" for e, v in CONFIGS]}
         seeds = {"perception": PERCEPTION_SEED, "scaling": SCALING_SEED}
         payload = {"manifest": manifest(config, seeds), "summary": summary, "scenes": rows, "scaling": scaling}

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 
-from pegboard.baselines import pddl
 from pegboard.evaluation.association import associate, translate_global_plan
 from pegboard.io import InputError
 from pegboard.model import ActionName, Observation, PlanStep, Scene, Suite
@@ -16,6 +15,11 @@ from pegboard.scenes import load_suite
 from pegboard.world.checker import check_global_plan, simulate
 from pegboard.world.oracle import global_plan
 from pegboard.world.tokens import tok
+
+pytest.importorskip("unified_planning", reason="C2 needs unified-planning")
+pytest.importorskip("up_fast_downward", reason="C2 needs up-fast-downward")
+
+from pegboard.baselines import pddl  # noqa: E402  (after the skips: it imports unified-planning)
 
 ROUND_TRIP_SCENES = ("dev_i01", "dev_i02", "dev_i05")
 """Small dev scenes: one plain, two with a blocker to remove and twins the oracle may swap in."""
