@@ -542,6 +542,27 @@ def _find_render_scene(ref: str) -> tuple[Scene, list[Path]]:
     return _find_scene(ref), ([path] if os.path.lexists(path) else [])
 
 
+@app.command("export-pddl")
+def export_pddl(
+    source: Annotated[Path, typer.Argument(help="A Scene JSON (the truth) or an Observation JSON (what C2 plans on).")],
+    out_dir: Annotated[Path, typer.Option("--out", "-o", help="Directory for domain.pddl and problem.pddl.")],
+    task: Annotated[str | None, typer.Option("--task", help="Instruction (an Observation needs one).")] = None,
+    variant: Annotated[str, typer.Option(help="complete, or paper (no cross-pair stacking fluents).")] = "complete",
+) -> None:
+    """Write the PDDL domain generated from the action table and the problem of a scene or observation."""
+    from pegboard.baselines.pddl import PddlInputError, export_pddl_files
+
+    if variant not in ("complete", "paper"):
+        raise InputError(f"--variant: unknown variant {variant!r}; known: complete, paper")
+    target = _check_dir(out_dir, "--out")
+    try:
+        written = export_pddl_files(source, target, task, variant=variant)
+    except PddlInputError as e:
+        raise InputError(str(e)) from None
+    for path in written:
+        out.print(_esc(path))
+
+
 @app.command("bench")
 def bench(
     config: Annotated[str | None, typer.Option("--config", help="Configuration (C0, C1, C2, ..., A4-stage).")] = None,

@@ -54,7 +54,8 @@ class BenchConfig:
     name: str
     description: str
     pipeline: Callable[[], PipelineConfig] | None = None
-    baseline: Callable[[Observation, str], GlobalPlan | None] | None = None
+    baseline: Callable[[Observation, str], tuple[GlobalPlan | None, dict[str, Any]]] | None = None
+    """Observation, instruction -> (plan or None, what the planner reports about its run)."""
     pending: str | None = None
     """Why the configuration cannot run yet (it is listed, and refuses to run)."""
     paper: str | None = None
@@ -82,17 +83,21 @@ def _with_decompose(choice: StageChoice) -> Callable[[], PipelineConfig]:
     return config
 
 
-def _htn(observation: Observation, instruction: str) -> GlobalPlan | None:
+def _htn(observation: Observation, instruction: str) -> tuple[GlobalPlan | None, dict[str, Any]]:
     from pegboard.baselines.htn import plan_htn
 
-    return plan_htn(observation, instruction).plan
+    result = plan_htn(observation, instruction)
+    return result.plan, {"planner_s": round(result.seconds, 4), "nodes": result.nodes, "failure": result.failure}
 
 
-def _pddl(engine: str, variant: str) -> Callable[[Observation, str], GlobalPlan | None]:
-    def plan(observation: Observation, instruction: str) -> GlobalPlan | None:
+def _pddl(engine: str, variant: str) -> Callable[[Observation, str], tuple[GlobalPlan | None, dict[str, Any]]]:
+    def plan(observation: Observation, instruction: str) -> tuple[GlobalPlan | None, dict[str, Any]]:
         from pegboard.baselines.pddl import plan_pddl
 
-        return plan_pddl(observation, instruction, engine=engine, variant=variant).plan
+        result = plan_pddl(observation, instruction, engine=engine, variant=variant)
+        # Every plan is validated by unified-planning's validator; the dry run on the truth scores it.
+        return result.plan, {"planner_s": round(result.total_s, 4), "search_s": result.search_s,
+                             "status": result.status, "up_valid": result.valid}
     return plan
 
 
@@ -137,6 +142,8 @@ class SceneOutcome:
     failure: str | None = None
     seconds: float = 0.0
     skipped: str | None = None
+    planner: dict[str, Any] = field(default_factory=dict)
+    """What a baseline planner reported (its own time, status, validator verdict)."""
 
 
 def _failure_text(report: CheckReport, metrics: SceneMetrics) -> str | None:
@@ -194,19 +201,21 @@ def _pipeline_scene(pipeline: Pipeline, scene: Scene) -> SceneOutcome:
     return SceneOutcome(scene.id, as_rows([metrics])[0], as_rows(pairs), _failure_text(report, metrics))
 
 
-def _baseline_scene(planner: Callable[[Observation, str], GlobalPlan | None], pipeline: Pipeline,
-                    scene: Scene) -> SceneOutcome:
+def _baseline_scene(planner: Callable[[Observation, str], tuple[GlobalPlan | None, dict[str, Any]]],
+                    pipeline: Pipeline, scene: Scene) -> SceneOutcome:
     observation = pipeline.perceive(scene)
     try:
-        plan = planner(observation, scene.task.instruction)
+        plan, info = planner(observation, scene.task.instruction)
     except (ValueError, RuntimeError) as err:  # an instruction the baseline cannot plan, a solver failure
         return _failed(scene, f"{type(err).__name__}: {err}")
     if plan is None:
-        return _failed(scene, "no plan")
+        failed = _failed(scene, f"no plan ({info.get('failure') or info.get('status') or 'planner gave none'})")
+        failed.planner = info
+        return failed
     ids = associate(observation, scene)
     report = check_global_plan(scene, translate_global_plan(plan, ids))
     metrics = scene_metrics(scene, plan, report, ids)
-    return SceneOutcome(scene.id, as_rows([metrics])[0], failure=_failure_text(report, metrics))
+    return SceneOutcome(scene.id, as_rows([metrics])[0], failure=_failure_text(report, metrics), planner=info)
 
 
 def _row(outcome: SceneOutcome) -> SceneMetrics:
@@ -231,6 +240,10 @@ def summarise(config: BenchConfig, suite: str, outcomes: Sequence[SceneOutcome])
                                "failures": {o.scene_id: o.failure for o in scored if o.failure},
                                "seconds_per_scene_mean": round(sum(o.seconds for o in scored)
                                                                / max(1, len(scored)), 3)}
+    verdicts = [o.planner["up_valid"] for o in scored if o.planner.get("up_valid") is not None]
+    if verdicts:
+        # unified-planning's validator (on the planner's own model) beside our dry run (on the truth).
+        summary["up_validated"] = f"{sum(verdicts)}/{len(verdicts)}"
     if config.pipeline is not None:
         from pegboard.evaluation.metrics import PairMetrics
 
