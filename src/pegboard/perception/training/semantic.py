@@ -63,9 +63,9 @@ from pegboard.perception.training.data import read_sample, sample_paths
 
 logger = logging.getLogger(__name__)
 
-PRETRAIN_STEPS = 800
+PRETRAIN_STEPS = 1500
 FROZEN_STEPS = 300
-FULL_STEPS = 2200
+FULL_STEPS = 3500
 """Optimizer steps of the three stages (fixed, for reproducibility; ``budget_s`` only caps them)."""
 PRETRAIN_BATCH = 32
 """Crops per pretraining step."""
