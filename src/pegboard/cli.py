@@ -822,7 +822,8 @@ def train_jstrans(
 
 
 _PERCEPTION_FILES = frozenset({"detector.pt", "detector_metrics.json", "semantic.pt", "semantic_pretrained.pt",
-                               "semantic_metrics.json", "size_calibration.json", "training.json"})
+                               "semantic_metrics.json", "size_calibration.json", "training.json",
+                               "pegboard_clip_tiny.json"})
 """What ``train perception`` writes; a directory holding anything else is not replaced."""
 
 

@@ -172,8 +172,15 @@ def build_model() -> Any:
     import open_clip
 
     register_config()
-    # pretrained=None: nothing is downloaded; every weight comes from our own training.
-    return open_clip.create_model(MODEL_NAME, pretrained=None)
+    # pretrained=None: nothing is downloaded; every weight comes from our own training. open_clip logs a warning
+    # that the model starts random, which is the point here (the checkpoint is loaded next), so it is muted.
+    clip_log = logging.getLogger("open_clip.factory")
+    level = clip_log.level
+    clip_log.setLevel(logging.ERROR)
+    try:
+        return open_clip.create_model(MODEL_NAME, pretrained=None)
+    finally:
+        clip_log.setLevel(level)
 
 
 def build_tokenizer() -> Any:

@@ -47,11 +47,17 @@ def reporting_scenes() -> list[Any]:
 def train_perception(out_dir: Path, *, data_root: Path, run_dir: Path, seed: int = 0, threads: int | None = None,
                      progress: bool = True) -> dict[str, Any]:
     """Render, calibrate and train (see the module docstring); returns the summary written to ``out_dir``."""
+    import shutil
+
+    from pegboard.perception.learned.semantic import CONFIG_FILE, models_dir
     from pegboard.perception.training.calibration import fit_size_calibration
     from pegboard.perception.training.detector import train_detector
     from pegboard.perception.training.semantic import train_semantic
 
     out_dir.mkdir(parents=True, exist_ok=True)
+    # The CLIP model's architecture is package data, not a training output: the new weights go beside a copy.
+    if (models_dir() / CONFIG_FILE).resolve() != (out_dir / CONFIG_FILE).resolve():
+        shutil.copyfile(models_dir() / CONFIG_FILE, out_dir / CONFIG_FILE)
     timings: dict[str, float] = {}
     t0 = time.monotonic()
     train_scenes = perception_scenes("train", TRAIN_SCENES)
