@@ -82,7 +82,7 @@ def _observation_scores(obs: Observation, scene: Scene, acc: dict[str, Any]) -> 
         truth = true_labels(scene, part)
         for group, label in truth.items():
             if group in inst.groups:
-                acc["groups"][group][inst.label(group) == label] += 1
+                acc["groups"].setdefault(group, Counter())[inst.label(group) == label] += 1
         if part.kind is not PartKind.GRIPPER:
             acc["size"][inst.size_mm is not None and abs(inst.size_mm - part.nominal_mm) < 0.01] += 1
     for rel, counts in _relations(obs, scene, ids).items():

@@ -49,7 +49,7 @@ from pegboard.model import (
 from pegboard.world import ground, initial_state, part_kinds, simulate
 from pegboard.world.actions import ACTION_TABLE, RoleSource
 from pegboard.world.goals import Combination, assign_goals, goal_spec, prerequisite_closure
-from pegboard.world.oracle import search_exact
+from pegboard.world.oracle import OracleError, search_exact
 
 
 def _signature(step: PlanStep) -> str:
@@ -117,7 +117,7 @@ def pair_metrics(scene: Scene, plan: LocalPlan, association: Mapping[str, str] |
     ``association`` maps the plans' instance ids to scene part ids (None: they already use scene ids). The
     oracle a plan is compared with is the minimal plan for the very parts it chose (a twin may stand in for a
     goal part). Raises ``KeyError`` when the plan is for a pair the scene does not have (a pair-selection
-    error; count those with :func:`selection_metrics`).
+    error; count those with :func:`selection_metrics`), and when no plan assembles the parts it chose.
     """
     mapping = dict(association) if association is not None else None
     if mapping is not None:
@@ -133,15 +133,21 @@ def pair_metrics(scene: Scene, plan: LocalPlan, association: Mapping[str, str] |
         chosen = pair.model_copy(update={"male": plan.male, "female": plan.female})
     # The pairs the chosen parts need first (a loose hub gear mounted), as stage D plans them: assembled before.
     prereqs = list(prerequisite_closure(scene, [chosen])[1:])
-    if prereqs:
-        for step in search_exact(scene, prereqs):
-            start = ground(step, start, kinds).apply(start)
+    try:
+        if prereqs:
+            for step in search_exact(scene, prereqs):
+                start = ground(step, start, kinds).apply(start)
+        oracle_steps = search_exact(scene, [chosen], start=start)
+    except OracleError as err:
+        # The plan chose parts that cannot be assembled in this scene (e.g. a twin already taken): a selection
+        # error, counted by selection_metrics like a pair the scene does not have.
+        raise KeyError(f"scene {scene.id}: no plan assembles {plan.male} -> {plan.female} ({err})") from None
     executable: bool | None = None
     if final is not None:
         outcomes = simulate(final.topological_order(), start, kinds)
         end = outcomes[-1].state_after if outcomes else start
         executable = all(not o.missing and o.error is None for o in outcomes) and goal_spec(scene, [pair]).met(end)
-    oracle_nodes = [s for s in search_exact(scene, [chosen], start=start) if s.action in BASIC_ACTIONS]
+    oracle_nodes = [s for s in oracle_steps if s.action in BASIC_ACTIONS]
     attempts = len(plan.attempts)
     first_try = bool(plan.attempts) and plan.attempts[0].accepted
     recovered: bool | None = None
