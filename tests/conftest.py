@@ -5,11 +5,18 @@ from __future__ import annotations
 import os
 
 import pytest
+from hypothesis import settings
 
 from pegboard.model import Scene, Suite
 from pegboard.scenes import load_suite
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+# Property tests draw the same examples on every run unless HYPOTHESIS_PROFILE=explore: a CI run must not pass or
+# fail by the luck of the draw. Exploring finds new counterexamples; each one found is kept as a regression test.
+settings.register_profile("deterministic", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 
 @pytest.fixture(scope="session")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import random
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -364,3 +365,14 @@ def test_oracle_bound_is_tight_where_a_held_male_or_a_loose_hub_needs_extra_step
     steps = search_exact(scene, scene.goal_pairs, max_expansions=2_000)
     assert dry_run(scene, steps).executable
     assert lower_bound(s0, scene.goal_pairs) == len(steps)
+
+
+COUNTEREXAMPLE = Path(__file__).parent / "data" / "oracle_reading_budget_counterexample.json"
+
+
+@pytest.mark.xfail(strict=True, reason="known oracle limitation: a twin reading searched after the first plan "
+                   "gets READING_MAX_EXPANSIONS only, so on this 10-pair scene (found by hypothesis on "
+                   "2026-12-15) the oracle returns 27 steps in one part order and 26 in another")
+def test_oracle_length_is_order_invariant_on_the_reading_budget_counterexample() -> None:
+    scene = Scene.model_validate_json(COUNTEREXAMPLE.read_text(encoding="utf-8"))
+    _order_and_names_do_not_matter(scene, 1)
