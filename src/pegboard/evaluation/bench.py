@@ -83,6 +83,13 @@ def _with_decompose(choice: StageChoice) -> Callable[[], PipelineConfig]:
     return config
 
 
+def _with_augment(choice: StageChoice) -> Callable[[], PipelineConfig]:
+    def config() -> PipelineConfig:
+        c0 = c0_config()
+        return PipelineConfig(perception=c0.perception, decompose=c0.decompose, augment=choice, topo=c0.topo)
+    return config
+
+
 def _htn(observation: Observation, instruction: str) -> tuple[GlobalPlan | None, dict[str, Any]]:
     from pegboard.baselines.htn import plan_htn
 
@@ -125,7 +132,8 @@ CONFIGS: dict[str, BenchConfig] = {c.name: c for c in (
                 pending="not built yet: needs the six-action prompt and its recorded responses"),
     BenchConfig("A3.1", "JS-Trans on image-embedding differences", pending="not built yet: needs an embedding "
                 "checkpoint trained on learned-perception observations of the train split"),
-    BenchConfig("A3.2", "JS-Trans on raw logit differences", pending="not built yet: needs the logits checkpoint"),
+    BenchConfig("A3.2", "JS-Trans on raw logit differences (its own checkpoint, same training recipe)",
+                pipeline=_with_augment(StageChoice("jstrans", {"checkpoint": "logits"}))),
     BenchConfig("A4-cross", "TOPO without cross-pair edges", pipeline=_topo_ablation(cross=False)),
     BenchConfig("A4-prune", "TOPO without pruning", pipeline=_topo_ablation(prune=False)),
     BenchConfig("A4-stage", "TOPO without staged sorting", pipeline=_topo_ablation(staged=False)),

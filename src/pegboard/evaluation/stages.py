@@ -162,11 +162,23 @@ def _decompose(observation: Observation, instruction: str, backend: Any, config:
     return LocalPlanSet(scene_id=observation.scene_id, stage="D", plans=plans)
 
 
-def augment_jstrans(plans: LocalPlanSet, observation: Observation, **_: Any) -> LocalPlanSet:
-    """S: JS-Trans with the shipped checkpoint."""
-    from pegboard.planning.augment import augment
+JSTRANS_CHECKPOINTS = {"js": "jstrans", "logits": "jstrans_logits"}
+"""Shipped JS-Trans checkpoints by feature kind: the paper's S0 (Delta_JS + Delta_prob) and A3.2's raw logits
+(``pegboard train jstrans --features logits --out src/pegboard/data/models/jstrans_logits``)."""
 
-    return LocalPlanSet(scene_id=plans.scene_id, stage="S", plans=augment(plans.plans, observation))
+
+def augment_jstrans(plans: LocalPlanSet, observation: Observation, *, checkpoint: str = "js",
+                    **_: Any) -> LocalPlanSet:
+    """S: JS-Trans with a shipped checkpoint (``checkpoint`` names its feature kind, see JSTRANS_CHECKPOINTS)."""
+    from pegboard.planning.augment import augment
+    from pegboard.planning.augment.network import JSTransModel, shipped_model_dir
+
+    if checkpoint not in JSTRANS_CHECKPOINTS:
+        raise PipelineError(f"unknown JS-Trans checkpoint {checkpoint!r}; known: {', '.join(JSTRANS_CHECKPOINTS)}")
+    model = None
+    if checkpoint != "js":
+        model = JSTransModel.load(shipped_model_dir().parent / JSTRANS_CHECKPOINTS[checkpoint])
+    return LocalPlanSet(scene_id=plans.scene_id, stage="S", plans=augment(plans.plans, observation, model))
 
 
 def augment_argmax_rule(plans: LocalPlanSet, observation: Observation, **_: Any) -> LocalPlanSet:
