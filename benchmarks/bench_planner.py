@@ -254,9 +254,11 @@ def main(argv: list[str] | None = None) -> int:
     scenes = list(load_suite(args.suite).scenes[: args.limit])
     if args.covered:
         coverage = json.loads((packaged_cache_dir() / "COVERAGE.json").read_text(encoding="utf-8"))
-        if args.suite not in coverage["suites"]:
-            parser.error(f"the committed LLM cache covers suites {sorted(coverage['suites'])}, not {args.suite}")
-        keep = set(coverage["suites"][args.suite])
+        # Coverage is per perception: learned perception's prompts are recorded as SUITE@learned.
+        spec = args.suite if args.perception == "noisy-truth" else f"{args.suite}@{args.perception}"
+        if spec not in coverage["suites"]:
+            parser.error(f"the committed LLM cache covers {sorted(coverage['suites'])}, not {spec}")
+        keep = set(coverage["suites"][spec])
         scenes = [s for s in scenes if s.id in keep]
     cache = StageCache(args.cache_dir or Path(tempfile.mkdtemp(prefix="pegboard-bench-planner-")))
     runs: dict[str, list[dict[str, object]]] = {}
