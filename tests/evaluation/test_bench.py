@@ -75,3 +75,18 @@ def test_replay_without_any_cached_response_is_one_line_exit_2(tmp_path: Path, c
     assert code == 2 and "no scene of dev is in the LLM response cache" in output, output
     assert not (tmp_path / "r" / "C0" / "dev.json").exists() or json.loads(
         (tmp_path / "r" / "C0" / "dev.json").read_text())["scenes"] == 0
+
+
+def test_a32_uses_the_logits_checkpoint_and_unknown_checkpoints_refuse(tmp_path: Path) -> None:
+    from pegboard.evaluation.pipeline import PipelineError
+    from pegboard.evaluation.stages import augment_jstrans, decompose_fallback_only
+    from pegboard.perception import NoisyTruthPerception
+
+    scene = load_suite("train").scenes[10]
+    obs = NoisyTruthPerception(seed=0).observe(scene)
+    local = decompose_fallback_only(obs, scene.task.instruction)
+    assert augment_jstrans(local, obs, checkpoint="logits").stage == "S"
+    with pytest.raises(PipelineError, match="unknown JS-Trans checkpoint"):
+        augment_jstrans(local, obs, checkpoint="nope")
+    assert CONFIGS["A3.2"].pipeline is not None
+    assert CONFIGS["A3.2"].pipeline().augment.options == {"checkpoint": "logits"}
