@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 
 import pytest
 from hypothesis import settings
@@ -17,6 +18,21 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 settings.register_profile("deterministic", derandomize=True)
 settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
+
+
+@pytest.fixture()
+def run_cli(capsys: pytest.CaptureFixture[str]) -> Callable[[list[str]], tuple[int, str]]:
+    """Run the command line in-process: (exit code, stdout + stderr)."""
+    from pegboard.cli import main
+
+    def run(args: list[str]) -> tuple[int, str]:
+        with pytest.raises(SystemExit) as exc:
+            main(args)
+        captured = capsys.readouterr()
+        code = exc.value.code
+        return (code if isinstance(code, int) else 0), captured.out + captured.err
+
+    return run
 
 
 @pytest.fixture(scope="session")

@@ -3,22 +3,16 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
-from pegboard.cli import main
 from pegboard.evaluation.bench import CONFIGS, BenchError, run_bench
 from pegboard.evaluation.cache import StageCache
 from pegboard.scenes.suites import load_suite
 
-
-def _invoke(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(args)
-    captured = capsys.readouterr()
-    code = exc.value.code
-    return (code if isinstance(code, int) else 0), captured.out + captured.err
+CliRunner = Callable[[list[str]], tuple[int, str]]
 
 
 def test_fallback_row_runs_scores_and_resumes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -56,22 +50,22 @@ def test_baseline_gets_c0s_cached_observation(tmp_path: Path) -> None:
     assert summary["scenes"] == 2 and "table3" not in summary and summary["paper_table2"]["success_rate_global"] == 73.0
 
 
-def test_pending_and_unknown_configurations_refuse(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_pending_and_unknown_configurations_refuse(tmp_path: Path, run_cli: CliRunner) -> None:
     with pytest.raises(BenchError, match="unknown configuration"):
         run_bench("C9", [], "dev", cache=StageCache(tmp_path), work_dir=tmp_path, out_dir=tmp_path, progress=False)
     pending = next(name for name, c in CONFIGS.items() if c.pending)
     for name, message in (("C9", "unknown configuration"), (pending, "cannot run yet")):
-        code, output = _invoke(["bench", "--config", name, "--suite", "dev", "--out", str(tmp_path / "r")], capsys)
+        code, output = run_cli(["bench", "--config", name, "--suite", "dev", "--out", str(tmp_path / "r")])
         assert code == 2 and message in output and output.count("\n") <= 2, output
 
 
-def test_replay_without_any_cached_response_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+def test_replay_without_any_cached_response_is_one_line_exit_2(tmp_path: Path, run_cli: CliRunner,
                                                                monkeypatch: pytest.MonkeyPatch) -> None:
     # dev scenes are not in the committed LLM cache, and the writable cache is an empty directory here.
     monkeypatch.setenv("PEGBOARD_LLM_CACHE_DIR", str(tmp_path / "llm"))
-    code, output = _invoke(["bench", "--config", "C0", "--suite", "dev", "--limit", "1", "--replay",
+    code, output = run_cli(["bench", "--config", "C0", "--suite", "dev", "--limit", "1", "--replay",
                             "--out", str(tmp_path / "r"), "--cache-dir", str(tmp_path / "c"),
-                            "--work-dir", str(tmp_path / "w")], capsys)
+                            "--work-dir", str(tmp_path / "w")])
     assert code == 2 and "no scene of dev is in the LLM response cache" in output, output
     assert not (tmp_path / "r" / "C0" / "dev.json").exists() or json.loads(
         (tmp_path / "r" / "C0" / "dev.json").read_text())["scenes"] == 0

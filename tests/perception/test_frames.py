@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from pegboard.cli import main
 from pegboard.io import InputError
 from pegboard.model.frame import CameraModel, RGBDFrame
 from pegboard.perception.frames import read_frame
@@ -23,14 +23,6 @@ def _write(directory: Path, frame: RGBDFrame) -> None:
     (directory / "rgb.png").write_bytes(png_bytes(frame.rgb))
     (directory / "depth.png").write_bytes(png_bytes(frame.depth_mm))
     (directory / "camera.json").write_text(json.dumps(camera_dict(frame.camera)))
-
-
-def _invoke(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(args)
-    captured = capsys.readouterr()
-    code = exc.value.code
-    return (code if isinstance(code, int) else 0), captured.out + captured.err
 
 
 def _frame() -> RGBDFrame:
@@ -57,20 +49,20 @@ def test_round_trip(tmp_path: Path) -> None:
      "not a rotation"),
 ])
 def test_bad_frames_are_one_clear_error(tmp_path: Path, damage, message: str,  # type: ignore[no-untyped-def]
-                                        capsys: pytest.CaptureFixture[str]) -> None:
+                                        run_cli: Callable[[list[str]], tuple[int, str]]) -> None:
     d = tmp_path / "f"
     _write(d, _frame())
     damage(d)
     with pytest.raises(InputError, match=message):
         read_frame(d)
-    code, output = _invoke(["perceive", str(d), "-o", str(tmp_path / "obs.json")], capsys)
+    code, output = run_cli(["perceive", str(d), "-o", str(tmp_path / "obs.json")])
     assert code == 2, output
     assert message.split(":")[0] in output and "Traceback" not in output
     assert not (tmp_path / "obs.json").exists()
 
 
-def test_perceive_rejects_unknown_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_perceive_rejects_unknown_options(tmp_path: Path, run_cli: Callable[[list[str]], tuple[int, str]]) -> None:
     _write(tmp_path / "f", _frame())
     for extra in (["--detector", "masks"], ["--semantic", "nope"]):
-        code, output = _invoke(["perceive", str(tmp_path / "f"), "-o", str(tmp_path / "o.json"), *extra], capsys)
+        code, output = run_cli(["perceive", str(tmp_path / "f"), "-o", str(tmp_path / "o.json"), *extra])
         assert code == 2 and "unknown" in output

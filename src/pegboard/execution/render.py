@@ -230,29 +230,33 @@ class ObservationRenderer:
             model.cam_quat[cam] = out
 
 
-def _render_rgb(renderer: mujoco.Renderer, cell: Cell, cam: int) -> np.ndarray:
+def _render(renderer: mujoco.Renderer, cell: Cell, cam: int, *, depth: bool = False,
+            segmentation: bool = False) -> np.ndarray:
+    """One frame of camera ``cam``: RGB, depth (metres) or segmentation, leaving the renderer in RGB mode."""
     renderer.disable_depth_rendering()
     renderer.disable_segmentation_rendering()
+    if depth:
+        renderer.enable_depth_rendering()
+    if segmentation:
+        renderer.enable_segmentation_rendering()
     renderer.update_scene(cell.data, camera=cam)
-    return renderer.render().copy()
+    frame = renderer.render().copy()
+    renderer.disable_depth_rendering()
+    renderer.disable_segmentation_rendering()
+    return frame
+
+
+def _render_rgb(renderer: mujoco.Renderer, cell: Cell, cam: int) -> np.ndarray:
+    return _render(renderer, cell, cam)
 
 
 def _render_depth(renderer: mujoco.Renderer, cell: Cell, cam: int) -> np.ndarray:
-    renderer.disable_segmentation_rendering()
-    renderer.enable_depth_rendering()
-    renderer.update_scene(cell.data, camera=cam)
-    depth = renderer.render().copy()
-    renderer.disable_depth_rendering()
-    return depth
+    return _render(renderer, cell, cam, depth=True)
 
 
 def _render_geoms(renderer: mujoco.Renderer, cell: Cell, cam: int) -> np.ndarray:
     """Per-pixel geom id, -1 where no geom is seen."""
-    renderer.disable_depth_rendering()
-    renderer.enable_segmentation_rendering()
-    renderer.update_scene(cell.data, camera=cam)
-    seg = renderer.render().copy()
-    renderer.disable_segmentation_rendering()
+    seg = _render(renderer, cell, cam, segmentation=True)
     return np.where(seg[:, :, 1] == mujoco.mjtObj.mjOBJ_GEOM, seg[:, :, 0], -1).astype(np.int64)
 
 
