@@ -801,7 +801,11 @@ def train_jstrans(
         Path | None, typer.Option("--out", "-o", help="Where to write (default: the shipped copy).")
     ] = None,
     seed: Annotated[int, typer.Option(help="Training seed.", **SeedOption)] = 0,
-    features: Annotated[str, typer.Option(help="Feature kind: js (paper S0) or logit (A3.2).")] = "js",
+    features: Annotated[str, typer.Option(
+        help="Feature kind: js (paper S0), logits (A3.2) or embedding (A3.1, needs --perception learned).")] = "js",
+    perception: Annotated[str, typer.Option(
+        help="Perception of the training data: the stand-in's finetuned or pretrained profile, or learned "
+             "(from pixels; about a second a scene).")] = "finetuned",
 ) -> None:
     """Train JS-Trans on the train split and write weights + Table V metrics (reproduces the shipped model).
 
@@ -809,15 +813,21 @@ def train_jstrans(
     """
     from pegboard.planning.augment import FeatureKind
     from pegboard.planning.augment.commands import train_jstrans as run_training
+    from pegboard.planning.augment.dataset import LEARNED_PROFILE, PERCEPTION_PROFILES
     from pegboard.planning.augment.network import shipped_model_dir
 
     try:
-        FeatureKind(features)
+        kind = FeatureKind(features)
     except ValueError:
         raise InputError(f"--features: unknown feature kind {features!r}; "
                          f"known: {', '.join(k.value for k in FeatureKind)}") from None
+    if perception not in PERCEPTION_PROFILES:
+        raise InputError(f"--perception: unknown perception {perception!r}; known: {', '.join(PERCEPTION_PROFILES)}")
+    if kind is FeatureKind.EMBEDDING and perception != LEARNED_PROFILE:
+        raise InputError(f"--features embedding: the {perception} stand-in has no image encoder; "
+                         f"use --perception {LEARNED_PROFILE}")
     with _checkpoint_dir(out_dir or shipped_model_dir()) as tmp:
-        metrics = run_training(tmp, seed=seed, feature_kind=features)
+        metrics = run_training(tmp, seed=seed, feature_kind=features, perception=perception)
     out.print_json(json.dumps({k: v for k, v in metrics.items() if k != "paper_s0"}))
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from pegboard.evaluation.association import associate
-from pegboard.model import SEMANTIC_GROUPS, Category, Scene
+from pegboard.model import SEMANTIC_GROUPS, Category, Observation, Scene
 from pegboard.model.frame import RGBDFrame
 from pegboard.perception.learned.geometry import filtered_depth_m, measure, min_width
 from pegboard.perception.learned.pipeline import FramePerception, SizeCalibration, hidden_shaft
@@ -39,14 +39,18 @@ class _Sem:
 class FakeSemanticFromLabels:
     """Test fake for the CLIP stage: one-hot distributions of the labels it was constructed with, in order."""
 
-    def __init__(self, labels: list[dict[str, str]]) -> None:
+    def __init__(self, labels: list[dict[str, str]], soft: dict[int, dict[str, dict[str, float]]] | None = None
+                 ) -> None:
         self.labels = labels
+        self.soft = soft or {}
+        """Item index -> group -> a distribution to answer instead of the one-hot label."""
 
     def classify(self, frame: RGBDFrame, items: list[tuple[np.ndarray, Category]]) -> list[_Sem]:
         assert len(items) == len(self.labels)
         out = []
-        for labels in self.labels:
+        for k, labels in enumerate(self.labels):
             g = {n: {lab: (1.0 if lab == v else 0.0) for lab in SEMANTIC_GROUPS[n].labels} for n, v in labels.items()}
+            g.update(self.soft.get(k, {}))
             out.append(_Sem(g, g, [0.0, 1.0]))
         return out
 
@@ -64,12 +68,17 @@ def renders() -> dict[str, object]:
                 for sid in ("train_var01", "train_var03", "train_var02")}
 
 
-def _observe(scene: Scene, render: object, calibration: SizeCalibration | None = None):  # type: ignore[no-untyped-def]
+def _observe(scene: Scene, render: object, calibration: SizeCalibration | None = None,  # type: ignore[no-untyped-def]
+             soft: dict[str, dict[str, dict[str, float]]] | None = None, pairing_prior: float | None = None):
+    """Observe a render with the labels of the truth; ``soft`` replaces some parts' (by part id) distributions."""
     truth = render.truth  # type: ignore[attr-defined]
     dets = truth_detections(scene, truth.instance_map, truth.part_ids)
     seen = [p for k, p in enumerate(scene.parts) if int((truth.instance_map == k).sum()) >= 12]
-    sem = FakeSemanticFromLabels([true_labels(scene, p) for p in seen])
+    soft_by_index = {k: soft[p.id] for k, p in enumerate(seen) if soft and p.id in soft}
+    sem = FakeSemanticFromLabels([true_labels(scene, p) for p in seen], soft_by_index)
     perception = FramePerception(sem, calibration or SizeCalibration.load(), backend="test")
+    if pairing_prior is not None:
+        perception = FramePerception(sem, perception.calibration, backend="test", pairing_prior_nats=pairing_prior)
     return perception.observe(render.frame, dets, scene_id=scene.id)  # type: ignore[attr-defined]
 
 
@@ -116,6 +125,27 @@ def test_gear_on_an_occluded_shaft_gets_an_inferred_shaft(renders: dict[str, obj
     if shaft_pixels < 12:  # not detected at all: the shaft was inferred from the gear's height
         assert carrier.score == 0.0
         assert carrier.label("gear_shaft_exist") == "with gear shaft"
+
+
+def test_a_peg_read_unsure_takes_the_shape_of_the_hole_it_fits(renders: dict[str, object]) -> None:
+    scene = _scene("train_var03")  # peg_1 (square L) fits hole_1 (square L); peg_2 (square S) fits no hole
+    unsure = {"peg_identity": {"circle peg": 0.5, "hexagon peg": 0.1, "square peg": 0.4}}
+    soft = {"peg_1": unsure, "peg_2": unsure}
+
+    def shapes(obs: Observation) -> dict[str, str]:
+        ids = associate(obs, scene)
+        return {ids[i.id]: i.label("peg_identity") for i in obs.instances if i.id in ids and ids[i.id] in soft}
+
+    alone = _observe(scene, renders["train_var03"], soft=soft, pairing_prior=0.0)
+    assert shapes(alone) == {"peg_1": "circle peg", "peg_2": "circle peg"}  # each part read on its own
+    paired = _observe(scene, renders["train_var03"], soft=soft)
+    assert shapes(paired) == {"peg_1": "square peg", "peg_2": "circle peg"}
+    ids = associate(paired, scene)
+    peg = next(i for i in paired.instances if ids.get(i.id) == "peg_1")
+    assert peg.groups["peg_identity"]["square peg"] == pytest.approx(1.0)  # the product with a sure square hole
+    assert peg.size_mm == 22.0  # measured again as a square peg
+    hole = next(i for i in paired.instances if ids.get(i.id) == "hole_1")
+    assert hole.label("hole_identity") == "square hole"
 
 
 def test_held_part_is_seen_between_the_fingers(renders: dict[str, object]) -> None:

@@ -64,7 +64,8 @@ NEVER_STAGE_CODE = ("cli.py", "execution")
 STAGE_EXTRA_CODE = {"P": ("execution/render.py", "execution/cell.py", "execution/geometry.py", "execution/robot.py")}
 """Modules outside a stage's package that its output depends on: learned P renders the scene with the cell."""
 
-STAGE_DATA = {"D": ("data/prompts",), "S": ("data/models/jstrans", "data/models/jstrans_logits"),
+STAGE_DATA = {"D": ("data/prompts",),
+              "S": ("data/models/jstrans", "data/models/jstrans_logits", "data/models/jstrans_embedding"),
               "P": ("data/models/perception",)}
 """Package data a stage reads: D's few-shot prompt file, S's shipped JS-Trans checkpoint (weights and config),
 P's shipped perception weights and size calibration."""

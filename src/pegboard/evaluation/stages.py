@@ -162,9 +162,11 @@ def _decompose(observation: Observation, instruction: str, backend: Any, config:
     return LocalPlanSet(scene_id=observation.scene_id, stage="D", plans=plans)
 
 
-JSTRANS_CHECKPOINTS = {"js": "jstrans", "logits": "jstrans_logits"}
-"""Shipped JS-Trans checkpoints by feature kind: the paper's S0 (Delta_JS + Delta_prob) and A3.2's raw logits
-(``pegboard train jstrans --features logits --out src/pegboard/data/models/jstrans_logits``)."""
+JSTRANS_CHECKPOINTS = {"js": "jstrans", "logits": "jstrans_logits", "embedding": "jstrans_embedding"}
+"""Shipped JS-Trans checkpoints by feature kind: the paper's S0 (Delta_JS + Delta_prob), A3.2's raw logits
+(``pegboard train jstrans --features logits --out src/pegboard/data/models/jstrans_logits``) and A3.1's image
+embeddings, trained on learned perception (``pegboard train jstrans --features embedding --perception learned
+--out src/pegboard/data/models/jstrans_embedding``; it needs an Observation with embeddings)."""
 
 
 def augment_jstrans(plans: LocalPlanSet, observation: Observation, *, checkpoint: str = "js",

@@ -31,6 +31,7 @@ import numpy as np
 
 from pegboard.model import SEMANTIC_GROUPS, Category, Instance, Observation, PartKind, Pose, Shape
 from pegboard.model.frame import RGBDFrame
+from pegboard.perception.learned.context import PAIRING_PRIOR_NATS, ShapeReading, pair_shapes
 from pegboard.perception.learned.geometry import (
     Measured,
     filtered_depth_m,
@@ -41,13 +42,14 @@ from pegboard.perception.learned.geometry import (
 )
 from pegboard.perception.standin import INSTANCE_ID_FORMAT, SeenPart, derive_relations, raster_key_of_position
 from pegboard.scenes.catalogue import CLEARANCE_MM
-from pegboard.world.perceived import perceived_part
-from pegboard.world.state import SYMMETRY_DEG
+from pegboard.world.perceived import PERCEIVED_SIZE_TOLERANCE_MM, perceived_part
+from pegboard.world.state import SYMMETRY_DEG, fits
 
 log = logging.getLogger(__name__)
 
 MODELS_DIR = Path(__file__).resolve().parents[2] / "data" / "models" / "perception"
 CALIBRATION_FILE = MODELS_DIR / "size_calibration.json"
+_IDENTITY_GROUP = {Category.PEG: "peg_identity", Category.HOLE: "hole_identity"}
 TABLE_TOP_TOLERANCE_MM = 6.0
 """A part whose measured bottom is within this of the table stands on the table (pose z = 0)."""
 
@@ -120,6 +122,8 @@ class FramePerception:
     semantic: SemanticClassifier
     calibration: SizeCalibration
     backend: str
+    pairing_prior_nats: float = PAIRING_PRIOR_NATS
+    """Scene context for peg/hole shapes (:mod:`pegboard.perception.learned.context`); 0 turns it off."""
 
     def observe(self, frame: RGBDFrame, detections: Sequence[Detection], *, scene_id: str,
                 seed: int | None = None) -> Observation:
@@ -138,6 +142,7 @@ class FramePerception:
         sem = self.semantic.classify(frame, [(d.mask, d.category) for d, _ in kept])
         drafts = [self._draft(frame, d, m, s) for (d, m), s in zip(kept, sem, strict=True)]
         measured = [m for _, m in kept]
+        drafts = self._pair_shapes(drafts, measured)
         seen = [SeenPart(category=d.category, x_mm=m.x_mm, y_mm=m.y_mm, half_width_mm=half_width_mm(m),
                          bottom_mm=m.bottom_mm, top_mm=m.top_mm) for d, m in zip(drafts, measured, strict=True)]
         rests, _ = derive_relations(seen)
@@ -175,6 +180,35 @@ class FramePerception:
             }))
         return Observation(scene_id=scene_id, backend=self.backend, seed=seed, instances=instances)
 
+    def _pair_shapes(self, drafts: list[Instance], measured: Sequence[Measured]) -> list[Instance]:
+        """Pegs and holes that fit each other read their shapes jointly (:func:`context.pair_shapes`); a part
+        whose distribution changes gets its size and yaw measured again under its new argmax shape."""
+        pegs = [k for k, d in enumerate(drafts) if perceived_part(d).kind is PartKind.PEG]
+        holes = [k for k, d in enumerate(drafts) if perceived_part(d).kind is PartKind.HOLE]
+
+        def with_shapes(k: int, probs: dict[str, float]) -> Instance:
+            group = _IDENTITY_GROUP[drafts[k].category]
+            dist = {label: probs.get(label.split()[0], 0.0) for label in SEMANTIC_GROUPS[group].labels}
+            return self._geometry(drafts[k].model_copy(update={"groups": {**drafts[k].groups, group: dist}}),
+                                  measured[k])
+
+        def reading(k: int) -> ShapeReading:
+            dist = drafts[k].groups[_IDENTITY_GROUP[drafts[k].category]]
+            return ShapeReading({label.split()[0]: p for label, p in dist.items()})
+
+        def fit(i: int, j: int, shape: str) -> bool:
+            return fits(perceived_part(with_shapes(pegs[i], {shape: 1.0})),
+                        perceived_part(with_shapes(holes[j], {shape: 1.0})),
+                        tolerance_mm=PERCEIVED_SIZE_TOLERANCE_MM)
+
+        matched = pair_shapes([reading(k) for k in pegs], [reading(k) for k in holes], fit,
+                              prior_nats=self.pairing_prior_nats)
+        out = list(drafts)
+        for i, (j, joint) in matched.items():
+            out[pegs[i]] = with_shapes(pegs[i], joint)
+            out[holes[j]] = with_shapes(holes[j], joint)
+        return out
+
     def _draft(self, frame: RGBDFrame, det: Detection, m: Measured, sem: Semantics) -> Instance:
         rows, cols = np.nonzero(det.mask)
         box = (float(cols.min()), float(rows.min()), float(cols.max()) + 1.0, float(rows.max()) + 1.0)
@@ -185,13 +219,17 @@ class FramePerception:
         if det.category is Category.GRIPPER:
             return unnamed.model_copy(update={"pose": unnamed.pose.model_copy(
                 update={"z_m": round(m.bottom_mm / 1000.0, 4)})})
-        base = perceived_part(unnamed)
+        return self._geometry(unnamed, m)
+
+    def _geometry(self, inst: Instance, m: Measured) -> Instance:
+        """Size (snapped to the catalogue entries of the instance's argmax shape), stub and yaw from depth."""
+        base = perceived_part(inst)
         size, stub = self.calibration.snap(base.kind, base.shape, m)
         period = SYMMETRY_DEG.get(base.shape)
         yaw = round(m.yaw_deg(period), 1) if period is not None else 0.0
-        return unnamed.model_copy(update={
+        return inst.model_copy(update={
             "size_mm": size, "stub_mm": stub if base.shape is Shape.HUB_GEAR else None,
-            "pose": unnamed.pose.model_copy(update={"yaw_deg": yaw}),
+            "pose": inst.pose.model_copy(update={"yaw_deg": yaw}),
         })
 
 

@@ -31,7 +31,7 @@ from pegboard.perception.training.data import (
 
 TRAIN_SCENES = 700
 VAL_SCENES = 120
-DETECTOR_BUDGET_S = 50 * 60.0
+DETECTOR_BUDGET_S = 90 * 60.0
 SEMANTIC_BUDGET_S = 30 * 60.0
 """Safety caps on the two trainings (each runs a fixed number of steps; a cap that is hit is recorded)."""
 SUMMARY_FILE = "training.json"

@@ -15,7 +15,7 @@ the truth by definition; stage S itself never does).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -117,6 +117,42 @@ def scene_part(scene: Scene, part_id: str | None) -> Part:
     return scene.part(part_id)
 
 
+STANDIN_PROFILES = ("finetuned", "pretrained")
+"""Perception profiles of the noisy-truth stand-in (its Table IV calibrations)."""
+LEARNED_PROFILE = "learned"
+"""Perception from pixels (render -> Mask R-CNN -> CLIP -> geometry): the only one with image embeddings (A3.1)."""
+PERCEPTION_PROFILES = (*STANDIN_PROFILES, LEARNED_PROFILE)
+
+
+@dataclass
+class Observer:
+    """Observations of (scene, perception seed) under one perception profile, memoised for one run.
+
+    ``learned`` renders each scene from the observation camera and runs the stage-P function from pixels
+    (``pegboard.evaluation.stages.perceive_learned``, about a second a scene), so a run observes each (scene,
+    seed) once and every later use reads the memo.
+    """
+
+    profile: str = "finetuned"
+    memo: dict[tuple[str, int], Observation] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.profile not in PERCEPTION_PROFILES:
+            raise ValueError(f"unknown perception profile {self.profile!r}; known: {', '.join(PERCEPTION_PROFILES)}")
+
+    def __call__(self, scene: Scene, seed: int) -> Observation:
+        """The observation of ``scene`` under perception seed ``seed``."""
+        key = (scene.id, seed)
+        if key not in self.memo:
+            if self.profile == LEARNED_PROFILE:
+                from pegboard.evaluation.stages import perceive_learned  # the P stage from pixels, lazily
+
+                self.memo[key] = perceive_learned(scene, seed=seed)
+            else:
+                self.memo[key] = NoisyTruthPerception(profile=self.profile, seed=seed).observe(scene)
+        return self.memo[key]
+
+
 def samples_for(
     scenes: Sequence[Scene],
     reference: Reference,
@@ -124,14 +160,16 @@ def samples_for(
     *,
     kind: FeatureKind = FeatureKind.JS,
     profile: str = "finetuned",
+    observer: Observer | None = None,
 ) -> list[Sample]:
-    """One sample per (scene, goal pair, perception seed)."""
+    """One sample per (scene, goal pair, perception seed); ``observer`` (default: a fresh one for ``profile``)
+    lets several calls share observations."""
+    observe = observer or Observer(profile)
     labels = {(s.id, p.id): oracle_labels(s, p) for s in scenes for p in s.goal_pairs}
     out: list[Sample] = []
     for seed in seeds:
-        perception = NoisyTruthPerception(profile=profile, seed=seed)
         for scene in scenes:
-            obs: Observation = perception.observe(scene)
+            obs: Observation = observe(scene, seed)
             instance_of = instance_ids(obs, scene)
             for pair in scene.goal_pairs:
                 if pair.male not in instance_of or pair.female not in instance_of:

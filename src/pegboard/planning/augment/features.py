@@ -221,8 +221,11 @@ def pad_truncate(x: np.ndarray, dim: int = INPUT_DIM) -> np.ndarray:
     return out
 
 
-def features(view: PairView, ref: Reference, kind: FeatureKind = FeatureKind.JS, dim: int = INPUT_DIM) -> np.ndarray:
-    """x_j for one pair."""
+def features(view: PairView, ref: Reference, kind: FeatureKind = FeatureKind.JS, dim: int | None = None
+             ) -> np.ndarray:
+    """x_j for one pair, padded or truncated to ``dim`` (default: :data:`INPUT_DIM` for the JS and logit
+    features; the embedding features of A3.1 keep all of their ``3 x embedding`` entries, since truncating them
+    to 64 would drop the female's and the gripper's embeddings whole)."""
     if kind is FeatureKind.JS:
         raw = np.concatenate([delta_js(view, ref), delta_prob(view, ref)])
     elif kind is FeatureKind.LOGITS:
@@ -240,5 +243,7 @@ def features(view: PairView, ref: Reference, kind: FeatureKind = FeatureKind.JS,
         raw = np.concatenate(deltas)
     if not np.all(np.isfinite(raw)):
         raise FeatureError("non-finite feature value")
+    if dim is None:
+        dim = raw.shape[0] if kind is FeatureKind.EMBEDDING else INPUT_DIM
     return pad_truncate(raw, dim)
 

@@ -19,16 +19,16 @@ import logging
 import zlib
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
 from torch import nn
 
 from pegboard.model import Observation, Scene
-from pegboard.perception.standin import NoisyTruthPerception
 from pegboard.planning.augment.dataset import (
     ROTATION_FLIP_SUFFIX,
+    Observer,
     Sample,
     cross_paired,
     instance_ids,
@@ -52,6 +52,9 @@ VALIDATION_EVERY = 5
 REFERENCE_SEED = 0
 """Perception seed of the S0_ref observation that provides the baseline distributions."""
 TEST_SEED = 0
+LEARNED_TRAIN_SEEDS = (1, 2, 3)
+"""Perception seeds of the training data under learned perception (each (scene, seed) is a render and a pass
+of the detector and the CLIP model, about a second, against microseconds for the stand-in's twelve seeds)."""
 """Perception seed of the held-out bench100 evaluation."""
 
 
@@ -119,10 +122,11 @@ def best_thresholds(probs: np.ndarray, truth: np.ndarray) -> tuple[dict[str, flo
     return taus, float(np.mean(f1s))
 
 
-def reference_for(profile: str) -> Reference:
-    """Baseline distributions from the committed S0_ref observed by the stand-in perception."""
+def reference_for(profile: str, observer: Observer | None = None) -> Reference:
+    """Baseline distributions (and logits and embeddings) from the committed S0_ref, observed by the perception
+    of ``profile``."""
     scene = load_suite("s0_ref").scenes[0]
-    return Reference.from_observation(NoisyTruthPerception(profile=profile, seed=REFERENCE_SEED).observe(scene))
+    return Reference.from_observation((observer or Observer(profile))(scene, REFERENCE_SEED))
 
 
 def split_scenes(scenes: Sequence[Scene]) -> tuple[list[Scene], list[Scene]]:
@@ -158,6 +162,8 @@ def fit(train: Sequence[Sample], val: Sequence[Sample], reference: Reference, cf
 def _fit(train: Sequence[Sample], val: Sequence[Sample], reference: Reference, cfg: TrainConfig) -> JSTransModel:
     x_tr, y_tr = (torch.from_numpy(a) for a in stack(train))
     x_val, y_val = stack(val)
+    if x_tr.shape[1] != cfg.net.input_dim:  # embedding features are as long as the embeddings are
+        cfg = replace(cfg, net=replace(cfg.net, input_dim=int(x_tr.shape[1])))
     net = JSTransNet(cfg.net)
     loss_fn = nn.BCEWithLogitsLoss()
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
@@ -208,17 +214,18 @@ def training_profile(model: JSTransModel) -> str:
     return str(cfg.get("perception_profile", "finetuned")) if isinstance(cfg, dict) else "finetuned"
 
 
-def predict_flags(model: JSTransModel, samples: Sequence[Sample], scenes: dict[str, Scene], seed: int) -> np.ndarray:
+def predict_flags(model: JSTransModel, samples: Sequence[Sample], scenes: dict[str, Scene], seed: int,
+                  observer: Observer | None = None) -> np.ndarray:
     """Thresholded flags with the gear-on-shaft align suppression, as stage S would apply them."""
     x, _ = stack(samples)
     flags = model.flags(x)
     obs_cache: dict[str, tuple[Observation, dict[str, str]]] = {}
     align = ACTIONS.index("align")
-    perception = NoisyTruthPerception(profile=training_profile(model), seed=seed)
+    observe = observer or Observer(training_profile(model))
     for k, s in enumerate(samples):
         scene = scenes[s.scene_id]
         if s.scene_id not in obs_cache:
-            obs = perception.observe(scene)
+            obs = observe(scene, seed)
             obs_cache[s.scene_id] = (obs, instance_ids(obs, scene))
         obs, instance_of = obs_cache[s.scene_id]
         female = instance_of[scene.pair(s.pair_id).female]
@@ -228,18 +235,18 @@ def predict_flags(model: JSTransModel, samples: Sequence[Sample], scenes: dict[s
 
 
 def argmax_rule_predictions(samples: Sequence[Sample], scenes: dict[str, Scene], seed: int,
-                            profile: str) -> np.ndarray:
+                            profile: str, observer: Observer | None = None) -> np.ndarray:
     """The argmax rule's flags (:func:`~pegboard.planning.augment.pipeline.argmax_rule_flags`) on the same
     samples, in the order of ACTIONS: JS-Trans's simplest replacement, measured in the same table."""
     from pegboard.planning.augment.pipeline import argmax_rule_flags
 
-    perception = NoisyTruthPerception(profile=profile, seed=seed)
+    observe = observer or Observer(profile)
     cache: dict[str, tuple[Observation, dict[str, str]]] = {}
     rows = []
     for s in samples:
         scene = scenes[s.scene_id]
         if s.scene_id not in cache:
-            obs = perception.observe(scene)
+            obs = observe(scene, seed)
             cache[s.scene_id] = (obs, instance_ids(obs, scene))
         obs, instance_of = cache[s.scene_id]
         pair = scene.pair(s.pair_id)
@@ -248,32 +255,37 @@ def argmax_rule_predictions(samples: Sequence[Sample], scenes: dict[str, Scene],
     return np.asarray(rows, dtype=bool)
 
 
-def evaluate(model: JSTransModel, suite: str = "bench100", seed: int = TEST_SEED) -> dict[str, object]:
-    """Table V metrics on every goal pair of a suite (held out from training), oracle labels; the argmax rule's
-    row on the same samples is under ``argmax_rule``."""
+def evaluate(model: JSTransModel, suite: str = "bench100", seed: int = TEST_SEED,
+             observer: Observer | None = None) -> dict[str, object]:
+    """Table V metrics on every goal pair of a suite (held out from training), oracle labels, under the
+    perception the model was trained with (or ``observer``'s); the argmax rule's row on the same samples is
+    under ``argmax_rule``."""
     scenes = load_suite(suite).scenes
-    profile = training_profile(model)
-    samples = samples_for(scenes, model.reference, [seed], kind=model.feature_kind, profile=profile)
+    observe = observer or Observer(training_profile(model))
+    samples = samples_for(scenes, model.reference, [seed], kind=model.feature_kind, observer=observe)
     by_id = {s.id: s for s in scenes}
-    flags = predict_flags(model, samples, by_id, seed)
+    flags = predict_flags(model, samples, by_id, seed, observe)
     _, truth = stack(samples)
     metrics = table_v_metrics(flags, truth)
     metrics.update({"split": suite, "perception_seed": seed, "feature_kind": model.feature_kind.value,
-                    "thresholds": model.thresholds})
-    metrics["argmax_rule"] = table_v_metrics(argmax_rule_predictions(samples, by_id, seed, profile), truth)
+                    "perception": observe.profile, "thresholds": model.thresholds})
+    metrics["argmax_rule"] = table_v_metrics(
+        argmax_rule_predictions(samples, by_id, seed, observe.profile, observe), truth)
     return metrics
 
 
-def train(cfg: TrainConfig | None = None) -> JSTransModel:
-    """Build the cross-paired training data from the ``train`` split and fit the mapper."""
+def train(cfg: TrainConfig | None = None, observer: Observer | None = None) -> JSTransModel:
+    """Build the cross-paired training data from the ``train`` split and fit the mapper (``observer``: share
+    observations with other runs under the same perception profile)."""
     cfg = cfg or TrainConfig()
-    reference = reference_for(cfg.perception_profile)
+    observer = observer or Observer(cfg.perception_profile)
+    reference = reference_for(cfg.perception_profile, observer)
     base_train, base_val = split_scenes(load_suite("train").scenes)
     # Validation keeps the natural rotation prior (no rotation-flipped copies), so thresholds are chosen
     # under the class balance stage S meets in use rather than the balanced one used for learning.
     train_scenes = cross_paired(base_train)
     val_scenes = [s for s in cross_paired(base_val) if not s.id.endswith(ROTATION_FLIP_SUFFIX)]
-    kw = {"kind": cfg.feature_kind, "profile": cfg.perception_profile}
+    kw = {"kind": cfg.feature_kind, "observer": observer}
     train_samples = samples_for(train_scenes, reference, cfg.train_seeds, **kw)  # type: ignore[arg-type]
     # Validation perception seeds differ from the training ones, so no observation is seen twice.
     val_seeds = [zlib.crc32(f"val{s}".encode()) % 100_000 for s in cfg.train_seeds]
