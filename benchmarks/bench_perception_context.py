@@ -53,6 +53,12 @@ def _score(obs: Any, scene: Any, acc: Counter[str]) -> None:
             truth = true_labels(scene, parts[ids[inst.id]]).get("peg_identity")
             if truth is not None:
                 acc["peg_correct" if inst.label("peg_identity") == truth else "peg_wrong"] += 1
+    for rel in ("rests_on", "mounted_on"):
+        truth = {(p.id, getattr(p, rel)) for p in scene.parts if getattr(p, rel)}
+        seen = {(ids.get(i.id), ids.get(getattr(i, rel))) for i in obs.instances if getattr(i, rel)}
+        acc[f"{rel}_tp"] += len(truth & seen)
+        acc[f"{rel}_fp"] += len(seen - truth)
+        acc[f"{rel}_fn"] += len(truth - seen)
     try:
         pairs = select_pairs(obs, scene.task.instruction)
     except PairSelectionError:
@@ -71,6 +77,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=user_cache_dir() / "perception" / "data")
     parser.add_argument("--priors", default="0,1,2,3,5", help="pairing priors in nats (comma-separated)")
+    parser.add_argument("--temperatures", default="2", help="size temperatures in mm (comma-separated)")
     parser.add_argument("--limit", type=int, default=None)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", type=Path, default=Path(__file__).parent / "results" / "perception_context_val.json")
@@ -78,31 +85,36 @@ def main() -> None:
     logging.disable(logging.WARNING)
     torch.set_num_threads(args.threads)
     priors = [float(x) for x in args.priors.split(",")]
+    temperatures = [float(x) for x in args.temperatures.split(",")]
     paths = sample_paths(args.data, "val")[: args.limit]
     if not paths:
         raise SystemExit(f"{args.data}: no val renders (run `pegboard train perception --data {args.data}`)")
     scenes = {s.id: s for s in perception_scenes("val", len(sample_paths(args.data, "val")))}
     semantic, calibration, detector = SemanticModel.load(), SizeCalibration.load(), MaskRCNNDetector.load()
-    acc: dict[tuple[str, float], Counter[str]] = {}
+    acc: dict[tuple[str, float, float], Counter[str]] = {}
     for path in paths:
         sample = read_sample(path)
         scene = scenes[sample.scene_id]
         detections = {"maskrcnn": detector.detect(sample.frame), "masks": _oracle_detections(sample, scene)}
         for name, dets in detections.items():
             for prior in priors:
-                perception = FramePerception(semantic, calibration, f"learned:{name}:finetuned",
-                                             pairing_prior_nats=prior)
-                _score(perception.observe(sample.frame, dets, scene_id=scene.id), scene, acc.setdefault((name, prior),
-                                                                                                  Counter()))
+                for temp in temperatures if prior > 0 else temperatures[:1]:
+                    perception = FramePerception(semantic, calibration, f"learned:{name}:finetuned",
+                                                 pairing_prior_nats=prior, size_temperature_mm=temp)
+                    obs = perception.observe(sample.frame, dets, scene_id=scene.id)
+                    _score(obs, scene, acc.setdefault((name, prior, temp), Counter()))
     rows = []
-    for (name, prior), c in sorted(acc.items()):
+    for (name, prior, temp), c in sorted(acc.items()):
         pegs = c["peg_correct"] + c["peg_wrong"]
-        rows.append({"detector": name, "pairing_prior_nats": prior, **dict(c),
+        rows.append({"detector": name, "pairing_prior_nats": prior, "size_temperature_mm": temp, **dict(c),
                      "peg_identity_accuracy": round(c["peg_correct"] / pegs, 4) if pegs else None})
-        print(f"{name:8s} prior {prior:4.1f}: peg identity {rows[-1]['peg_identity_accuracy']}, goal pairs "
-              f"found {c['found']}/{c['goal_pairs']}, spurious {c['spurious']}, "
-              f"exact scenes {c['scenes_exact']}/{c['scenes']}")
-    out = {"manifest": manifest({"split": "val", "priors": priors, "limit": args.limit}, {}), "rows": rows}
+        print(f"{name:8s} prior {prior:4.1f} T {temp:3.1f}: peg identity {rows[-1]['peg_identity_accuracy']}, "
+              f"goal pairs found {c['found']}/{c['goal_pairs']}, spurious {c['spurious']}, "
+              f"exact scenes {c['scenes_exact']}/{c['scenes']}; rests_on tp/fp/fn {c['rests_on_tp']}/"
+              f"{c['rests_on_fp']}/{c['rests_on_fn']}, mounted_on {c['mounted_on_tp']}/{c['mounted_on_fp']}/"
+              f"{c['mounted_on_fn']}")
+    out = {"manifest": manifest({"split": "val", "priors": priors, "temperatures": temperatures,
+                                 "limit": args.limit}, {}), "rows": rows}
     atomic_write_text(args.json, json.dumps(out, indent=1) + "\n")
 
 

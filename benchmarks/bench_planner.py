@@ -51,7 +51,8 @@ from pegboard.evaluation.metrics import (
     table3,
 )
 from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, StageChoice
-from pegboard.evaluation.stages import PERCEPTION_CHOICES, c0_config, default_registry
+from pegboard.evaluation.choices import PERCEPTION_CHOICES
+from pegboard.evaluation.stages import c0_config, default_registry
 from pegboard.io import atomic_write_text
 from pegboard.llm import CacheMissError, packaged_cache_dir
 from pegboard.model import CheckReport, GlobalPlan

@@ -23,6 +23,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from pegboard.evaluation.choices import DEFAULT_PERCEPTION, PERCEPTION_CHOICES
 from pegboard.io import (
     InputError,
     OutputError,
@@ -369,13 +370,9 @@ def _check_llm(llm: str | None) -> None:
         raise InputError(f"--llm {llm or '(configured default)'}: {e}") from None
 
 
-DEFAULT_PERCEPTION = "noisy-truth"
-"""Stage P of ``plan`` and ``demo`` unless ``--perception`` says otherwise."""
 
 
 def _check_perception(name: str) -> str:
-    from pegboard.evaluation.stages import PERCEPTION_CHOICES
-
     if name not in PERCEPTION_CHOICES:
         raise InputError(f"--perception: unknown choice {name!r}; known: {', '.join(PERCEPTION_CHOICES)}")
     return name
@@ -574,9 +571,12 @@ def bench(
     replay: Annotated[bool, typer.Option("--replay", help="LLM responses only from the response cache.")] = False,
     limit: Annotated[int | None, typer.Option(help="Only the first N scenes.", min=1)] = None,
     list_configs: Annotated[bool, typer.Option("--list", help="List the configurations and exit.")] = False,
+    perception: Annotated[str, typer.Option(help="Stage P for every configuration not defined by its own: "
+                                                 f"{', '.join(PERCEPTION_CHOICES)}.")] = DEFAULT_PERCEPTION,
 ) -> None:
-    """Run (or replay) one configuration over a suite and write results/<config>/<suite>.json and .md, beside
-    the paper's row. Every configuration gets C0's cached stage-P Observations. Resumable after Ctrl-C."""
+    """Run (or replay) one configuration over a suite and write results/<config>/<suite>.json and .md
+    (<suite>@<perception> with another --perception), beside the paper's row. Every configuration gets C0's
+    cached stage-P Observations of the same perception. Resumable after Ctrl-C."""
     from pegboard.evaluation.bench import CONFIGS, BenchError, run_bench
     from pegboard.evaluation.cache import StageCache
 
@@ -591,6 +591,7 @@ def bench(
         raise InputError(f"--config: unknown configuration {config!r}; known: {', '.join(CONFIGS)}")
     if CONFIGS[config].pending:
         raise InputError(f"--config {config}: cannot run yet ({CONFIGS[config].pending})")
+    _check_perception(perception)
     scenes = _suite(suite).scenes[:limit] if limit else _suite(suite).scenes
     target = _check_dir(out_dir, "--out")
     stage_dir = _check_dir(cache_dir or _stage_cache_dir(), "--cache-dir")
@@ -598,7 +599,8 @@ def bench(
     if replay:
         os.environ["PEGBOARD_LLM_CACHE_MODE"] = "replay"
     try:
-        summary = run_bench(config, scenes, suite, cache=StageCache(stage_dir), work_dir=work, out_dir=target)
+        summary = run_bench(config, scenes, suite, cache=StageCache(stage_dir), work_dir=work, out_dir=target,
+                            perception=perception)
     except BenchError as e:
         raise InputError(str(e)) from None
     from pegboard.evaluation.bench import markdown

@@ -84,3 +84,28 @@ def test_a32_uses_the_logits_checkpoint_and_unknown_checkpoints_refuse(tmp_path:
         augment_jstrans(local, obs, checkpoint="nope")
     assert CONFIGS["A3.2"].pipeline is not None
     assert CONFIGS["A3.2"].pipeline().augment.options == {"checkpoint": "logits"}
+
+
+def test_a_run_perception_applies_to_every_configuration_not_defined_by_its_own(tmp_path: Path) -> None:
+    from pegboard.evaluation.bench import pipeline_config
+
+    assert pipeline_config(CONFIGS["D-fallback"], "learned").perception.options["detector"] == "maskrcnn"
+    assert pipeline_config(CONFIGS["C1"], "learned-masks").perception.options["detector"] == "masks"
+    assert pipeline_config(CONFIGS["A1"]).perception.options["semantic"] == "pretrained"
+    assert pipeline_config(CONFIGS["A3.1"]).augment.options == {"checkpoint": "embedding"}
+    with pytest.raises(BenchError, match="defined with perception learned-pretrained"):
+        run_bench("A1", [], "dev", cache=StageCache(tmp_path), work_dir=tmp_path, out_dir=tmp_path, progress=False,
+                  perception="learned")
+    with pytest.raises(BenchError, match="unknown perception"):
+        run_bench("C1", [], "dev", cache=StageCache(tmp_path), work_dir=tmp_path, out_dir=tmp_path, progress=False,
+                  perception="x-ray")
+
+
+def test_a_run_on_learned_perception_writes_its_own_results(tmp_path: Path) -> None:
+    pytest.importorskip("mujoco")
+    scenes = load_suite("dev").scenes[:1]
+    summary = run_bench("D-fallback", scenes, "dev", cache=StageCache(tmp_path / "c"), work_dir=tmp_path / "w",
+                        out_dir=tmp_path / "o", progress=False, perception="learned-masks")
+    assert summary["perception"] == "learned-masks" and summary["scenes"] == 1
+    assert (tmp_path / "o" / "D-fallback" / "dev@learned-masks.json").exists()
+    assert not (tmp_path / "o" / "D-fallback" / "dev.json").exists()

@@ -65,7 +65,7 @@ def renders() -> dict[str, object]:
 
     with ObservationRenderer() as r:
         return {sid: r.render(_scene(sid), seed=3, alone_counts=False)
-                for sid in ("train_var01", "train_var03", "train_var02")}
+                for sid in ("train_var01", "train_var03", "train_var02", "train_var19")}
 
 
 def _observe(scene: Scene, render: object, calibration: SizeCalibration | None = None,  # type: ignore[no-untyped-def]
@@ -146,6 +146,44 @@ def test_a_peg_read_unsure_takes_the_shape_of_the_hole_it_fits(renders: dict[str
     assert peg.size_mm == 22.0  # measured again as a square peg
     hole = next(i for i in paired.instances if ids.get(i.id) == "hole_1")
     assert hole.label("hole_identity") == "square hole"
+
+
+def test_a_shaft_whose_size_the_pin_leaves_open_takes_the_size_the_gear_bore_fits(
+        renders: dict[str, object]) -> None:
+    scene = _scene("train_var19")  # gear_1 (spur M, bore 8.5 mm) goes on shaft_1 (M, 8 mm)
+    loaded = SizeCalibration.load()
+    flat = [r for r in loaded.entries if r[0] == "shaft"][0]
+    # every shaft entry measures alike: the pin alone cannot tell the size (nearest-entry ties go to the smallest)
+    blind = SizeCalibration(tuple((*r[:4], flat[4], flat[5]) if r[0] == "shaft" else r for r in loaded.entries))
+
+    def shaft_size(obs: Observation) -> float | None:
+        ids = associate(obs, scene)
+        return next(i.size_mm for i in obs.instances if ids.get(i.id) == "shaft_1")
+
+    assert shaft_size(_observe(scene, renders["train_var19"], blind, pairing_prior=0.0)) == 6.0
+    assert shaft_size(_observe(scene, renders["train_var19"], blind)) == 8.0
+
+
+def test_a_gear_mask_spilling_onto_the_table_still_sits_on_its_hidden_shaft(renders: dict[str, object]) -> None:
+    from dataclasses import replace
+
+    from scipy import ndimage
+
+    scene = _scene("train_var01")  # gear_1 (hub) is mounted on shaft_1, which the gear hides
+    render = renders["train_var01"]
+    truth = render.truth  # type: ignore[attr-defined]
+    dets = truth_detections(scene, truth.instance_map, truth.part_ids)
+    gear_mask = truth.instance_map == truth.part_ids.index("gear_1")
+    # a detector's mask edge: two pixels wider all round, onto the table
+    spilled = [replace(d, mask=ndimage.binary_dilation(d.mask, iterations=2)) if np.array_equal(d.mask, gear_mask)
+               else d for d in dets]
+    seen = [p for k, p in enumerate(scene.parts) if int((truth.instance_map == k).sum()) >= 12]
+    perception = FramePerception(FakeSemanticFromLabels([true_labels(scene, p) for p in seen]),
+                                 SizeCalibration.load(), backend="test")
+    obs = perception.observe(render.frame, spilled, scene_id=scene.id)  # type: ignore[attr-defined]
+    ids = associate(obs, scene)
+    gear = next(i for i in obs.instances if ids.get(i.id) == "gear_1")
+    assert gear.mounted_on is not None and gear.pose.z_m > 0.002
 
 
 def test_held_part_is_seen_between_the_fingers(renders: dict[str, object]) -> None:

@@ -23,6 +23,7 @@ from typing import Any
 
 from pegboard.evaluation.association import associate, translate_global_plan
 from pegboard.evaluation.cache import StageCache
+from pegboard.evaluation.choices import DEFAULT_PERCEPTION, PERCEPTION_CHOICES
 from pegboard.evaluation.metrics import SceneMetrics, as_rows, pair_metrics, scene_metrics, table2, table3
 from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, StageChoice
 from pegboard.evaluation.stages import c0_config, default_registry
@@ -60,6 +61,9 @@ class BenchConfig:
     """Why the configuration cannot run yet (it is listed, and refuses to run)."""
     paper: str | None = None
     """The paper's Table II row this configuration corresponds to."""
+    perception: str | None = None
+    """The stage-P choice the configuration is defined by (A1: the pretrained CLIP stage; A3.1: learned
+    perception, the only one with image embeddings); None: the run's ``--perception``."""
 
 
 def _topo_ablation(**options: bool) -> Callable[[], PipelineConfig]:
@@ -90,11 +94,23 @@ def _with_augment(choice: StageChoice) -> Callable[[], PipelineConfig]:
     return config
 
 
+def _learned_embedding() -> PipelineConfig:
+    c0 = c0_config(perception="learned")
+    return PipelineConfig(perception=c0.perception, decompose=c0.decompose,
+                          augment=StageChoice("jstrans", {"checkpoint": "embedding"}), topo=c0.topo)
+
+
 def _htn(observation: Observation, instruction: str) -> tuple[GlobalPlan | None, dict[str, Any]]:
     from pegboard.baselines.htn import plan_htn
 
     result = plan_htn(observation, instruction)
     return result.plan, {"planner_s": round(result.seconds, 4), "nodes": result.nodes, "failure": result.failure}
+
+
+def _llm_bt(observation: Observation, instruction: str) -> tuple[GlobalPlan | None, dict[str, Any]]:
+    from pegboard.baselines.llm_bt import plan_llm_bt
+
+    return plan_llm_bt(observation, instruction)
 
 
 def _pddl(engine: str, variant: str) -> Callable[[Observation, str], tuple[GlobalPlan | None, dict[str, Any]]]:
@@ -118,20 +134,19 @@ CONFIGS: dict[str, BenchConfig] = {c.name: c for c in (
     BenchConfig("C2-lama", "the same PDDL model, Fast Downward lama-first", baseline=_pddl("lama-first", "complete")),
     BenchConfig("C2-paper", "paper-style PDDL without the fluents of cross-pair stacking, astar(lmcut())",
                 baseline=_pddl("astar-lmcut", "paper"), paper="C2"),
-    BenchConfig("C3", "LLM-as-BT (kios-style whole-plan LLM with symbolic feedback)",
-                pending="not built yet: the LLM writes the whole plan; its responses must be recorded first",
-                paper="C3"),
+    BenchConfig("C3", "LLM-as-BT (kios-style: the LLM writes the whole plan, dry-run FAIL feedback, 5 rounds)",
+                baseline=_llm_bt, paper="C3"),
     BenchConfig("C4", "GRHP-style GNN over the fused scene and task graph", pending="not built yet", paper="C4"),
     BenchConfig("D-fallback", "C0 with stage D's language model replaced by the fallback template",
                 pipeline=_with_decompose(StageChoice("fallback-only", {"fallback": "canonical"}))),
     BenchConfig("D-oracle", "C0 with the oracle's basic local plans as stage D (upper bound, reads the truth)",
                 pipeline=_with_decompose(StageChoice("oracle"))),
     BenchConfig("A1", "C0 with the generic (pretrained) CLIP stage in learned perception",
-                pipeline=_with_perception("learned-pretrained")),
+                pipeline=_with_perception("learned-pretrained"), perception="learned-pretrained"),
     BenchConfig("A2", "LLM with all six actions, JS-Trans bypassed",
                 pending="not built yet: needs the six-action prompt and its recorded responses"),
-    BenchConfig("A3.1", "JS-Trans on image-embedding differences", pending="not built yet: needs an embedding "
-                "checkpoint trained on learned-perception observations of the train split"),
+    BenchConfig("A3.1", "C0 on learned perception with JS-Trans on image-embedding differences (its checkpoint "
+                "is trained on learned perception)", pipeline=_learned_embedding, perception="learned"),
     BenchConfig("A3.2", "JS-Trans on raw logit differences (its own checkpoint, same training recipe)",
                 pipeline=_with_augment(StageChoice("jstrans", {"checkpoint": "logits"}))),
     BenchConfig("A4-cross", "TOPO without cross-pair edges", pipeline=_topo_ablation(cross=False)),
@@ -171,16 +186,34 @@ def _failed(scene: Scene, reason: str) -> SceneOutcome:
     return SceneOutcome(scene.id, as_rows([m])[0], failure=reason)
 
 
-def run_scene(config: BenchConfig, scene: Scene, cache: StageCache) -> SceneOutcome:
-    """Run and score one scene (see the module docstring)."""
+def pipeline_config(config: BenchConfig, perception: str = DEFAULT_PERCEPTION) -> PipelineConfig:
+    """The pipeline a configuration runs with a run's stage-P choice (a baseline: C0's, for its Observation)."""
+    if config.perception is not None and perception not in (DEFAULT_PERCEPTION, config.perception):
+        raise BenchError(f"configuration {config.name} is defined with perception {config.perception}, "
+                         f"not {perception}")
+    if config.pipeline is None:
+        return c0_config(perception=perception)
+    pipeline = config.pipeline()
+    if config.perception is None and perception != DEFAULT_PERCEPTION:
+        pipeline = PipelineConfig(perception=c0_config(perception=perception).perception,
+                                  decompose=pipeline.decompose, augment=pipeline.augment, topo=pipeline.topo)
+    return pipeline
+
+
+def run_scene(config: BenchConfig, scene: Scene, cache: StageCache,
+              perception: str = DEFAULT_PERCEPTION) -> SceneOutcome:
+    """Run and score one scene (see the module docstring) with the run's stage-P choice."""
     from pegboard.llm import CacheMissError
 
     started = time.perf_counter()
     try:
+        if config.pending is not None:
+            raise BenchError(f"configuration {config.name} is pending: {config.pending}")
+        pipeline = Pipeline(pipeline_config(config, perception), default_registry(), cache)
         if config.pipeline is not None:
-            outcome = _pipeline_scene(Pipeline(config.pipeline(), default_registry(), cache), scene)
+            outcome = _pipeline_scene(pipeline, scene)
         elif config.baseline is not None:
-            outcome = _baseline_scene(config.baseline, Pipeline(c0_config(), default_registry(), cache), scene)
+            outcome = _baseline_scene(config.baseline, pipeline, scene)
         else:
             raise BenchError(f"configuration {config.name} is pending: {config.pending}")
     except CacheMissError as err:
@@ -278,9 +311,15 @@ def markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def results_name(suite: str, perception: str = DEFAULT_PERCEPTION) -> str:
+    """``bench100``, or ``bench100@learned`` for a run with another stage-P choice than the default."""
+    return suite if perception == DEFAULT_PERCEPTION else f"{suite}@{perception}"
+
+
 def run_bench(config_name: str, scenes: Sequence[Scene], suite: str, *, cache: StageCache, work_dir: Path,
-              out_dir: Path, progress: bool = True) -> dict[str, Any]:
-    """Run one configuration over ``scenes`` (resumable; see the module docstring) and write its results."""
+              out_dir: Path, progress: bool = True, perception: str = DEFAULT_PERCEPTION) -> dict[str, Any]:
+    """Run one configuration over ``scenes`` (resumable; see the module docstring) with the stage-P choice
+    ``perception`` and write its results (``out_dir/<config>/<suite>[@<perception>].json``)."""
     from rich.progress import Progress
 
     if config_name not in CONFIGS:
@@ -288,7 +327,11 @@ def run_bench(config_name: str, scenes: Sequence[Scene], suite: str, *, cache: S
     config = CONFIGS[config_name]
     if config.pending is not None:
         raise BenchError(f"configuration {config_name} cannot run yet: {config.pending}")
-    scene_dir = work_dir / config_name / suite
+    if perception not in PERCEPTION_CHOICES:
+        raise BenchError(f"unknown perception {perception!r}; known: {', '.join(PERCEPTION_CHOICES)}")
+    pipeline_config(config, perception)  # refuses a perception the configuration is not defined with
+    name = results_name(suite, perception)
+    scene_dir = work_dir / config_name / name
     outcomes: list[SceneOutcome] = []
     with Progress(disable=not progress) as bar:
         task = bar.add_task(f"{config_name} on {suite}", total=len(scenes))
@@ -297,15 +340,17 @@ def run_bench(config_name: str, scenes: Sequence[Scene], suite: str, *, cache: S
             if path.exists():
                 outcome = SceneOutcome(**json.loads(path.read_text(encoding="utf-8")))
             else:
-                outcome = run_scene(config, scene, cache)
+                outcome = run_scene(config, scene, cache, perception)
                 if outcome.skipped is None:
                     atomic_write_text(path, json.dumps(outcome.__dict__, indent=1) + "\n")
             outcomes.append(outcome)
             bar.advance(task)
     summary = summarise(config, suite, outcomes)
+    summary["perception"] = config.perception or perception
     from pegboard.provenance import manifest
 
-    summary["manifest"] = manifest({"config": config_name, "suite": suite, "scenes": [s.id for s in scenes]}, {})
-    atomic_write_text(out_dir / config_name / f"{suite}.json", json.dumps(summary, indent=1) + "\n")
-    atomic_write_text(out_dir / config_name / f"{suite}.md", markdown(summary))
+    summary["manifest"] = manifest({"config": config_name, "suite": suite, "perception": perception,
+                                    "scenes": [s.id for s in scenes]}, {})
+    atomic_write_text(out_dir / config_name / f"{name}.json", json.dumps(summary, indent=1) + "\n")
+    atomic_write_text(out_dir / config_name / f"{name}.md", markdown(summary))
     return summary

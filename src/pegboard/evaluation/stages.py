@@ -10,6 +10,7 @@ import functools
 from dataclasses import dataclass
 from typing import Any
 
+from pegboard.evaluation.choices import PERCEPTION_CHOICES
 from pegboard.evaluation.pipeline import PipelineConfig, PipelineError, StageChoice, StageRegistry
 from pegboard.model import GlobalPlan, LocalPlanSet, Observation, Scene
 
@@ -223,9 +224,6 @@ def default_registry() -> StageRegistry:
     return registry
 
 
-PERCEPTION_CHOICES = ("noisy-truth", "learned", "learned-masks", "learned-pretrained")
-"""Named stage-P choices: the calibrated stand-in; learned perception from pixels (Mask R-CNN + fine-tuned CLIP);
-the same with the renderer's masks as detector (upper bound); and with the generic CLIP stage (ablation A1)."""
 
 
 def perception_choice(name: str, *, profile: str = "finetuned", seed: int = 0) -> StageChoice:

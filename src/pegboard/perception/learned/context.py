@@ -1,85 +1,92 @@
-"""Scene context for peg and hole shapes: read the shape of a peg and of the hole it fits together.
+"""Scene context: a male and the female it fits are read together.
 
-A peg seen from the observation camera is 7-15 px wide, and the CLIP model confuses circle and hexagon pegs
-(about one peg in seven on the val renders), while the hole in a fixture, a dark opening on a bright top face, is
-read far more reliably. Each one's identity distribution is an independent reading, but an assembly cell is laid
-out in pairs: when a peg and a hole of matching size are both in view, "they are the same shape" is a strong
-hypothesis, and the product of their two distributions is the posterior under it.
+Each instance's identity distribution and size are independent readings, and some are weak: a peg seen from
+the observation camera is 7-15 px wide and the CLIP model confuses circle and hexagon pegs (about one peg in
+seven on the val renders), and a shaft's 6-10 mm pin is 4-7 px wide, so its size class is often off by one.
+Their partners are read far more reliably: a hole is a dark opening in a bright fixture, a gear's size shows in
+its 30-50 mm disk. An assembly cell is laid out in pairs, so "this male and this female that fit each other are
+a pair" is a strong hypothesis, and under it the product of the two readings is the posterior.
 
-:func:`pair_shapes` turns that into one joint decision. Every peg (not a shaft) and every hole is a node; a
-(peg, hole) edge exists for each shape ``s`` under which the two measured sizes fit (sizes are snapped per
-shape, so ``s`` changes them), with weight
+:func:`pair_readings` makes that one joint decision per scene. A reading is a distribution over labels (a peg's
+or a hole's (shape, size), a gear's or a shaft's size); a (male, female) edge exists when some pair of labels
+``(a, b)`` fits (the catalogue's shape and clearance rule), and weighs
 
-    PAIRING_PRIOR_NATS + log p_peg(s) + log p_hole(s) - log max p_peg - log max p_hole
+    prior + max over fitting (a, b) of [log p_male(a) + log p_female(b)] - log max p_male - log max p_female
 
-(the log-odds of the pair hypothesis against reading each part on its own). A maximum-weight matching over the
-edges of positive weight (``scipy.optimize.linear_sum_assignment``) picks at most one hole per peg and one peg
-per hole; a matched peg and hole both take the normalised product ``p_peg * p_hole`` as their distribution. An
-unmatched part keeps its own reading, and an edge whose two parts already agree weighs exactly the prior, so
-the step only ever moves a part to a shape it gave at least ``exp(-PAIRING_PRIOR_NATS)`` of its best label's
-probability. Nothing here reads the scene: only the two distributions and the measured sizes. The prior was
-chosen on the val renders (``benchmarks/bench_perception_context.py``), never on a reporting suite.
+(the log-odds of the pair hypothesis against reading each part on its own; an edge whose two parts already fit
+as read weighs exactly the prior). A maximum-weight matching over the edges of positive weight
+(``scipy.optimize.linear_sum_assignment``) gives at most one female per male and one male per female; a matched
+pair takes the joint distribution over its fitting label pairs, proportional to ``p_male(a) * p_female(b)``.
+An unmatched part keeps its own reading. So the step only ever moves a part to a label it gave at least
+``exp(-prior)`` of its best label's probability (jointly with its partner). Nothing here reads the scene: only
+readings and the fit rule. The prior and the size temperature were chosen on the val renders
+(``benchmarks/bench_perception_context.py``), never on a reporting suite.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Hashable, Mapping, Sequence
+from typing import TypeVar
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 PAIRING_PRIOR_NATS = 3.0
-"""Log-odds bonus of the hypothesis that a peg and a hole that fit each other are a pair (see the module doc)."""
-SHAPES = ("circle", "hexagon", "square")
-_FLOOR = 1e-9
+"""Log-odds bonus of the hypothesis that a male and a female that fit each other are a pair. On the val renders
+with Mask R-CNN (size temperature 4 mm) the context off finds 369 of the 587 goal pairs and gets 24 of 120 scenes'
+selection exactly right; a prior of 3 finds 465 and 56, a prior of 5 470 and 58. 3 is kept: 5 would overrule a
+reading 99 % sure of its shape (log 0.01 = -4.6) for any partner, and gains two val scenes."""
+_FLOOR = 1e-12
+
+A = TypeVar("A", bound=Hashable)
+B = TypeVar("B", bound=Hashable)
 
 
-@dataclass(frozen=True)
-class ShapeReading:
-    """One peg's or hole's shape distribution, keyed by shape word (``circle``, ``hexagon``, ``square``)."""
-
-    probs: dict[str, float]
-
-    def best(self) -> float:
-        """The probability of its most likely shape."""
-        return max(self.probs.values())
-
-    def log(self, shape: str) -> float:
-        """log p(shape), floored so that a zero gives a finite, hopeless weight."""
-        return math.log(max(self.probs.get(shape, 0.0), _FLOOR))
+def _log(p: float) -> float:
+    return math.log(max(p, _FLOOR))
 
 
-def pair_shapes(pegs: Sequence[ShapeReading], holes: Sequence[ShapeReading],
-                fit: Callable[[int, int, str], bool], *, prior_nats: float = PAIRING_PRIOR_NATS
-                ) -> dict[int, tuple[int, dict[str, float]]]:
-    """Peg index -> (hole index, the pair's joint shape distribution) for the matched pegs.
+def pair_readings(males: Sequence[Mapping[A, float]], females: Sequence[Mapping[B, float]],
+                  fit: Callable[[int, int, A, B], bool], *, prior_nats: float = PAIRING_PRIOR_NATS
+                  ) -> dict[int, tuple[int, dict[tuple[A, B], float]]]:
+    """Male index -> (female index, the pair's joint distribution over fitting label pairs) for matched males.
 
-    ``fit(i, j, s)`` says whether peg ``i`` fits hole ``j`` when both are read as shape ``s`` (their sizes
-    snapped as that shape). ``prior_nats`` <= 0 disables the step (no peg is matched). Deterministic; the
-    result does not depend on the order of ties beyond the index order of the inputs.
+    ``males[i]`` and ``females[j]`` are label distributions; ``fit(i, j, a, b)`` says whether male ``i`` read as
+    ``a`` fits female ``j`` read as ``b``. ``prior_nats`` <= 0 turns the context off (nothing is matched).
+    Deterministic.
     """
-    if prior_nats <= 0.0 or not pegs or not holes:
+    if prior_nats <= 0.0 or not males or not females:
         return {}
-    weight = np.zeros((len(pegs), len(holes)))
-    for i, peg in enumerate(pegs):
-        for j, hole in enumerate(holes):
-            gains = [peg.log(s) + hole.log(s) for s in SHAPES if fit(i, j, s)]
+    weight = np.zeros((len(males), len(females)))
+    for i, male in enumerate(males):
+        if not male:
+            continue
+        best_m = _log(max(male.values()))
+        for j, female in enumerate(females):
+            if not female:
+                continue
+            gains = [_log(pa) + _log(pb) for a, pa in male.items() if pa > 0.0
+                     for b, pb in female.items() if pb > 0.0 and fit(i, j, a, b)]
             if gains:
-                w = prior_nats + max(gains) - math.log(peg.best()) - math.log(hole.best())
-                weight[i, j] = max(0.0, w)
+                weight[i, j] = max(0.0, prior_nats + max(gains) - best_m - _log(max(female.values())))
     if not weight.any():
         return {}
     rows, cols = linear_sum_assignment(weight, maximize=True)
-    out: dict[int, tuple[int, dict[str, float]]] = {}
+    out: dict[int, tuple[int, dict[tuple[A, B], float]]] = {}
     for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
         if weight[i, j] <= 0.0:
             continue
-        joint = {s: pegs[i].probs.get(s, 0.0) * holes[j].probs.get(s, 0.0) if fit(i, j, s) else 0.0
-                 for s in SHAPES}
+        joint = {(a, b): pa * pb for a, pa in males[i].items() for b, pb in females[j].items()
+                 if pa > 0.0 and pb > 0.0 and fit(i, j, a, b)}
         total = sum(joint.values())
-        if total <= 0.0:  # pragma: no cover - a positive weight needs a fitting shape of non-zero probability
-            continue
-        out[i] = (j, {s: v / total for s, v in joint.items()})
+        out[i] = (j, {k: v / total for k, v in joint.items()})
+    return out
+
+
+def marginal(joint: Mapping[tuple[A, B], float], side: int) -> dict[Hashable, float]:
+    """The distribution of one side (0 male, 1 female) of a joint distribution over label pairs."""
+    out: dict[Hashable, float] = {}
+    for labels, p in joint.items():
+        out[labels[side]] = out.get(labels[side], 0.0) + p
     return out

@@ -180,14 +180,17 @@ def mounted_on(measured: list[Measured], is_gear: list[bool], is_peg: list[bool]
     return out
 
 
-HIDDEN_CARRIER_MIN_MM = 5.5
-HIDDEN_CARRIER_MAX_MM = 12.0
-"""A gear whose bottom is this high above the table, with nothing seen under it, stands on a hidden carrier: a
-shaft's collar is 4 mm high and the gear hides the shaft completely (1-3 visible pixels). Chosen on val renders
-(60 scenes): measured bottoms of gears on the table 1.9-5.0 mm, of gears on a hidden shaft 6.0-8.9 mm (the
-measured bottom reads about 3 mm high: the lowest rows of a mask have few neighbours in the median window)."""
+HIDDEN_CARRIER_MIN_TOP_MM = 12.0
+HIDDEN_CARRIER_MAX_TOP_MM = 20.0
+"""A gear whose top face is this high above the table, with nothing seen under it, stands on a hidden carrier: a
+shaft's collar is 4 mm high under the 8 mm disk and the gear hides the shaft completely (1-3 visible pixels).
+The top, a high percentile of the instance's heights, is read the same from a detector's mask as from the true
+one; the bottom is not (a mask edge that spills a pixel or two onto the table pulls a low percentile down to the
+table). Chosen on val renders (the first 60 scenes), 5th-95th percentiles of the measured top: gears on the
+table 8.7-11.2 mm (true masks and Mask R-CNN alike), hub gears on a hidden shaft 13.5-15.7 mm; their bottoms
+overlap under Mask R-CNN (2.1-8.8 mm mounted against 1.0-5.2 mm on the table)."""
 
 
 def on_hidden_carrier(m: Measured) -> bool:
-    """Whether a gear with no visible support floats at a shaft collar's height (see the constants above)."""
-    return HIDDEN_CARRIER_MIN_MM <= m.bottom_mm <= HIDDEN_CARRIER_MAX_MM
+    """Whether a gear with no visible support stands at a shaft collar's height (see the constants above)."""
+    return HIDDEN_CARRIER_MIN_TOP_MM <= m.top_mm <= HIDDEN_CARRIER_MAX_TOP_MM

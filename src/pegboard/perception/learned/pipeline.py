@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +32,7 @@ import numpy as np
 
 from pegboard.model import SEMANTIC_GROUPS, Category, Instance, Observation, PartKind, Pose, Shape
 from pegboard.model.frame import RGBDFrame
-from pegboard.perception.learned.context import PAIRING_PRIOR_NATS, ShapeReading, pair_shapes
+from pegboard.perception.learned.context import PAIRING_PRIOR_NATS, marginal, pair_readings
 from pegboard.perception.learned.geometry import (
     Measured,
     filtered_depth_m,
@@ -41,7 +42,7 @@ from pegboard.perception.learned.geometry import (
     on_hidden_carrier,
 )
 from pegboard.perception.standin import INSTANCE_ID_FORMAT, SeenPart, derive_relations, raster_key_of_position
-from pegboard.scenes.catalogue import CLEARANCE_MM
+from pegboard.scenes.catalogue import CLEARANCE_MM, GEAR_THICKNESS_MM
 from pegboard.world.perceived import PERCEIVED_SIZE_TOLERANCE_MM, perceived_part
 from pegboard.world.state import SYMMETRY_DEG, fits
 
@@ -50,6 +51,10 @@ log = logging.getLogger(__name__)
 MODELS_DIR = Path(__file__).resolve().parents[2] / "data" / "models" / "perception"
 CALIBRATION_FILE = MODELS_DIR / "size_calibration.json"
 _IDENTITY_GROUP = {Category.PEG: "peg_identity", Category.HOLE: "hole_identity"}
+_PEG_SHAPES = (Shape.CIRCLE, Shape.HEXAGON, Shape.SQUARE)
+SIZE_TEMPERATURE_MM = 4.0
+"""Softness (mm of width residual per nat) of the size readings the scene context weighs; chosen on val
+(``benchmarks/bench_perception_context.py``: 2 mm finds 461, 4 mm 465 of the 587 val goal pairs)."""
 TABLE_TOP_TOLERANCE_MM = 6.0
 """A part whose measured bottom is within this of the table stands on the table (pose z = 0)."""
 
@@ -111,8 +116,26 @@ class SizeCalibration:
         rows = [r for r in self.entries if r[0] == kind.value and r[1] == shape.value]
         if not rows:
             return round(m.top_width_mm, 1), None
-        best = min(rows, key=lambda r: (abs(r[4] - m.top_width_mm) + abs(r[5] - m.outer_width_mm), r[2]))
+        best = min(rows, key=lambda r: (self._residual(r, m), r[2]))
         return best[2], best[3]
+
+    def size_probs(self, kind: PartKind, shape: Shape, m: Measured, temperature_mm: float
+                   ) -> dict[tuple[float, float | None], float]:
+        """(nominal size, stub) -> probability, a softmax of minus each entry's width residual (mm) over
+        ``temperature_mm``; its argmax is :meth:`snap`'s answer (with no entry for the kind and shape, that answer
+        for sure)."""
+        rows = [r for r in self.entries if r[0] == kind.value and r[1] == shape.value]
+        if not rows:
+            return {self.snap(kind, shape, m): 1.0}
+        residual = {(r[2], r[3]): self._residual(r, m) for r in rows}
+        least = min(residual.values())
+        weights = {k: math.exp(-(v - least) / temperature_mm) for k, v in residual.items()}
+        total = sum(weights.values())
+        return {k: w / total for k, w in weights.items()}
+
+    @staticmethod
+    def _residual(row: tuple[str, str, float, float | None, float, float], m: Measured) -> float:
+        return abs(row[4] - m.top_width_mm) + abs(row[5] - m.outer_width_mm)
 
 
 @dataclass(frozen=True)
@@ -123,7 +146,10 @@ class FramePerception:
     calibration: SizeCalibration
     backend: str
     pairing_prior_nats: float = PAIRING_PRIOR_NATS
-    """Scene context for peg/hole shapes (:mod:`pegboard.perception.learned.context`); 0 turns it off."""
+    """Scene context: fitting males and females read together (:mod:`pegboard.perception.learned.context`);
+    0 turns it off."""
+    size_temperature_mm: float = SIZE_TEMPERATURE_MM
+    """Softness of the size readings the scene context weighs (:meth:`SizeCalibration.size_probs`)."""
 
     def observe(self, frame: RGBDFrame, detections: Sequence[Detection], *, scene_id: str,
                 seed: int | None = None) -> Observation:
@@ -142,13 +168,15 @@ class FramePerception:
         sem = self.semantic.classify(frame, [(d.mask, d.category) for d, _ in kept])
         drafts = [self._draft(frame, d, m, s) for (d, m), s in zip(kept, sem, strict=True)]
         measured = [m for _, m in kept]
-        drafts = self._pair_shapes(drafts, measured)
+        drafts = self._pair_pegs_and_holes(drafts, measured)
         seen = [SeenPart(category=d.category, x_mm=m.x_mm, y_mm=m.y_mm, half_width_mm=half_width_mm(m),
                          bottom_mm=m.bottom_mm, top_mm=m.top_mm) for d, m in zip(drafts, measured, strict=True)]
         rests, _ = derive_relations(seen)
         mounts = mounted_on(measured, [d.category is Category.GEAR for d in drafts],
                             [d.category is Category.PEG for d in drafts])
         rests = [None if mounts[k] is not None else r for k, r in enumerate(rests)]
+        busy = {k for k, carrier in enumerate(mounts) if carrier is not None} | {c for c in mounts if c is not None}
+        drafts = self._pair_gears_and_shafts(drafts, measured, busy)
         for k in range(len(drafts)):
             if (drafts[k].category is Category.GEAR and rests[k] is None and mounts[k] is None
                     and on_hidden_carrier(measured[k])):
@@ -170,6 +198,10 @@ class FramePerception:
                 z_m = 0.0
                 if rest is not None:
                     z_m = measured[rest].top_mm / 1000.0
+                elif mount is not None and draft.category is Category.GEAR:
+                    # a seated gear's disk ends its thickness below its top; the top reads the same from any
+                    # mask, the bottom not (see geometry.HIDDEN_CARRIER_MIN_TOP_MM)
+                    z_m = max(0.0, measured[k].top_mm - GEAR_THICKNESS_MM) / 1000.0
                 elif mount is not None or measured[k].bottom_mm > TABLE_TOP_TOLERANCE_MM:
                     z_m = measured[k].bottom_mm / 1000.0
             instances.append(draft.model_copy(update={
@@ -180,34 +212,80 @@ class FramePerception:
             }))
         return Observation(scene_id=scene_id, backend=self.backend, seed=seed, instances=instances)
 
-    def _pair_shapes(self, drafts: list[Instance], measured: Sequence[Measured]) -> list[Instance]:
-        """Pegs and holes that fit each other read their shapes jointly (:func:`context.pair_shapes`); a part
-        whose distribution changes gets its size and yaw measured again under its new argmax shape."""
+    def _pair_pegs_and_holes(self, drafts: list[Instance], measured: Sequence[Measured]) -> list[Instance]:
+        """Pegs and holes that fit each other read their (shape, size) jointly (:mod:`.context`); a part whose
+        reading changes gets its identity distribution, size and yaw from the pair's joint reading."""
         pegs = [k for k, d in enumerate(drafts) if perceived_part(d).kind is PartKind.PEG]
         holes = [k for k, d in enumerate(drafts) if perceived_part(d).kind is PartKind.HOLE]
+        readings = {k: self._shape_size_reading(drafts[k], measured[k]) for k in (*pegs, *holes)}
+        parts = {(k, label): perceived_part(self._as_label(drafts[k], measured[k], *label))
+                 for k in (*pegs, *holes) for label in readings[k]}
 
-        def with_shapes(k: int, probs: dict[str, float]) -> Instance:
-            group = _IDENTITY_GROUP[drafts[k].category]
-            dist = {label: probs.get(label.split()[0], 0.0) for label in SEMANTIC_GROUPS[group].labels}
-            return self._geometry(drafts[k].model_copy(update={"groups": {**drafts[k].groups, group: dist}}),
-                                  measured[k])
+        def fit(i: int, j: int, a: tuple[Shape, float], b: tuple[Shape, float]) -> bool:
+            return fits(parts[(pegs[i], a)], parts[(holes[j], b)], tolerance_mm=PERCEIVED_SIZE_TOLERANCE_MM)
 
-        def reading(k: int) -> ShapeReading:
-            dist = drafts[k].groups[_IDENTITY_GROUP[drafts[k].category]]
-            return ShapeReading({label.split()[0]: p for label, p in dist.items()})
-
-        def fit(i: int, j: int, shape: str) -> bool:
-            return fits(perceived_part(with_shapes(pegs[i], {shape: 1.0})),
-                        perceived_part(with_shapes(holes[j], {shape: 1.0})),
-                        tolerance_mm=PERCEIVED_SIZE_TOLERANCE_MM)
-
-        matched = pair_shapes([reading(k) for k in pegs], [reading(k) for k in holes], fit,
-                              prior_nats=self.pairing_prior_nats)
+        matched = pair_readings([readings[k] for k in pegs], [readings[k] for k in holes], fit,
+                                prior_nats=self.pairing_prior_nats)
         out = list(drafts)
         for i, (j, joint) in matched.items():
-            out[pegs[i]] = with_shapes(pegs[i], joint)
-            out[holes[j]] = with_shapes(holes[j], joint)
+            for side, k in ((0, pegs[i]), (1, holes[j])):
+                shapes: dict[Shape, float] = {}
+                for label, p in marginal(joint, side).items():
+                    shapes[label[0]] = shapes.get(label[0], 0.0) + p  # type: ignore[index]
+                shape = max(shapes, key=lambda sh: (shapes[sh], sh.value))
+                label = max((pair[side] for pair in joint if pair[side][0] is shape),
+                            key=lambda lab: (sum(p for pr, p in joint.items() if pr[side] == lab), lab[1]))
+                group = _IDENTITY_GROUP[drafts[k].category]
+                suffix = group.split("_")[0]
+                dist = {f"{sh.value} {suffix}": shapes.get(sh, 0.0) for sh in _PEG_SHAPES}
+                placed = self._as_label(drafts[k], measured[k], shape, label[1])
+                out[k] = placed.model_copy(update={"groups": {**drafts[k].groups, group: dist}})
         return out
+
+    def _pair_gears_and_shafts(self, drafts: list[Instance], measured: Sequence[Measured],
+                               busy: set[int]) -> list[Instance]:
+        """Gears and the shafts they fit read their sizes jointly (:mod:`.context`); ``busy`` are the indices of
+        gears already mounted and of the parts they are mounted on. Only sizes change."""
+        kinds = {k: perceived_part(d).kind for k, d in enumerate(drafts)}
+        gears = [k for k, kind in kinds.items() if kind is PartKind.GEAR and k not in busy]
+        shafts = [k for k, kind in kinds.items() if kind is PartKind.SHAFT and k not in busy]
+        readings = {k: self.calibration.size_probs(kinds[k], perceived_part(drafts[k]).shape, measured[k],
+                                                   self.size_temperature_mm) for k in (*gears, *shafts)}
+        parts = {(k, label): perceived_part(drafts[k].model_copy(update={"size_mm": label[0], "stub_mm": label[1]}))
+                 for k in (*gears, *shafts) for label in readings[k]}
+
+        def fit(i: int, j: int, a: tuple[float, float | None], b: tuple[float, float | None]) -> bool:
+            return fits(parts[(gears[i], a)], parts[(shafts[j], b)], tolerance_mm=PERCEIVED_SIZE_TOLERANCE_MM)
+
+        matched = pair_readings([readings[k] for k in gears], [readings[k] for k in shafts], fit,
+                                prior_nats=self.pairing_prior_nats)
+        out = list(drafts)
+        for i, (j, joint) in matched.items():
+            (a, b) = max(joint, key=lambda pair: (joint[pair], pair[0][0], pair[1][0]))
+            for k, (size, stub) in ((gears[i], a), (shafts[j], b)):
+                stub = stub if perceived_part(drafts[k]).shape is Shape.HUB_GEAR else None
+                out[k] = drafts[k].model_copy(update={"size_mm": size, "stub_mm": stub})
+        return out
+
+    def _shape_size_reading(self, inst: Instance, m: Measured) -> dict[tuple[Shape, float], float]:
+        """A peg's or hole's joint (shape, size) distribution: identity probability times size probability."""
+        kind = perceived_part(inst).kind
+        dist = inst.groups[_IDENTITY_GROUP[inst.category]]
+        out: dict[tuple[Shape, float], float] = {}
+        for label, p in dist.items():
+            shape = Shape(label.split()[0])
+            for (size, _), q in self.calibration.size_probs(kind, shape, m, self.size_temperature_mm).items():
+                if p * q > 0.0:
+                    out[(shape, size)] = p * q
+        return out
+
+    def _as_label(self, inst: Instance, m: Measured, shape: Shape, size: float) -> Instance:
+        """The instance read as a peg or hole of this shape and size (yaw measured as that shape)."""
+        group = _IDENTITY_GROUP[inst.category]
+        suffix = group.split("_")[0]
+        dist = {label: (1.0 if label == f"{shape.value} {suffix}" else 0.0) for label in SEMANTIC_GROUPS[group].labels}
+        placed = self._geometry(inst.model_copy(update={"groups": {**inst.groups, group: dist}}), m)
+        return placed.model_copy(update={"size_mm": size})
 
     def _draft(self, frame: RGBDFrame, det: Detection, m: Measured, sem: Semantics) -> Instance:
         rows, cols = np.nonzero(det.mask)

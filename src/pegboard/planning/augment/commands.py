@@ -10,7 +10,7 @@ from pathlib import Path
 from pegboard.planning.augment.dataset import LEARNED_PROFILE, Observer
 from pegboard.planning.augment.features import FeatureKind
 from pegboard.planning.augment.network import METRICS_FILE, WEIGHTS_FILE, JSTransModel, shipped_model_dir, write_json
-from pegboard.planning.augment.training import LEARNED_TRAIN_SEEDS, TrainConfig, evaluate, train
+from pegboard.planning.augment.training import LEARNED_TRAIN_SEEDS, TrainConfig, evaluate, observations_needed, train
 
 LOG = logging.getLogger(__name__)
 
@@ -28,7 +28,7 @@ PAPER_TABLE_V_S0: dict[str, object] = {
 
 def train_jstrans(
     out_dir: Path | None = None, *, seed: int = 0, feature_kind: str = "js", eval_suite: str = "bench100",
-    perception: str = "finetuned", observer: Observer | None = None,
+    perception: str = "finetuned", observer: Observer | None = None, progress: bool = True,
 ) -> dict[str, object]:
     """``pegboard train jstrans``: train with a fixed seed, write the checkpoint and a Table-V metrics file.
 
@@ -49,6 +49,8 @@ def train_jstrans(
     observer = observer or Observer(perception)
     if observer.profile != perception:
         raise ValueError(f"observer perceives {observer.profile!r}, not {perception!r}")
+    if perception == LEARNED_PROFILE:  # about a second per (scene, seed): observe everything first, with a bar
+        observer.prefetch(observations_needed(cfg, eval_suite), progress=progress)
     model = train(cfg, observer)
     model.save(directory)
     metrics = evaluate(model, eval_suite, observer=observer)

@@ -140,6 +140,18 @@ class Observer:
         if self.profile not in PERCEPTION_PROFILES:
             raise ValueError(f"unknown perception profile {self.profile!r}; known: {', '.join(PERCEPTION_PROFILES)}")
 
+    def prefetch(self, items: Sequence[tuple[Scene, int]], *, progress: bool = True) -> None:
+        """Observe every (scene, seed) not in the memo yet, with a progress bar (the slow part of a learned run)."""
+        from rich.progress import Progress
+
+        todo = list(dict.fromkeys((scene.id, seed) for scene, seed in items if (scene.id, seed) not in self.memo))
+        scenes = {scene.id: scene for scene, _ in items}
+        with Progress(disable=not progress) as bar:
+            task = bar.add_task(f"observing ({self.profile} perception)", total=len(todo))
+            for scene_id, seed in todo:
+                self(scenes[scene_id], seed)
+                bar.advance(task)
+
     def __call__(self, scene: Scene, seed: int) -> Observation:
         """The observation of ``scene`` under perception seed ``seed``."""
         key = (scene.id, seed)

@@ -274,21 +274,38 @@ def evaluate(model: JSTransModel, suite: str = "bench100", seed: int = TEST_SEED
     return metrics
 
 
+def training_data(cfg: TrainConfig) -> tuple[list[Scene], list[int], list[Scene], list[int]]:
+    """(train scenes, their perception seeds, validation scenes, theirs): the cross-paired ``train`` split."""
+    base_train, base_val = split_scenes(load_suite("train").scenes)
+    # Validation keeps the natural rotation prior (no rotation-flipped copies), so thresholds are chosen
+    # under the class balance stage S meets in use rather than the balanced one used for learning.
+    train_scenes = cross_paired(base_train)
+    val_scenes = [s for s in cross_paired(base_val) if not s.id.endswith(ROTATION_FLIP_SUFFIX)]
+    # Validation perception seeds differ from the training ones, so no observation is seen twice.
+    val_seeds = [zlib.crc32(f"val{s}".encode()) % 100_000 for s in cfg.train_seeds]
+    return train_scenes, list(cfg.train_seeds), val_scenes, val_seeds
+
+
+def observations_needed(cfg: TrainConfig, eval_suite: str | None = None) -> list[tuple[Scene, int]]:
+    """Every (scene, perception seed) that training (and the Table V evaluation on ``eval_suite``) observes."""
+    train_scenes, train_seeds, val_scenes, val_seeds = training_data(cfg)
+    out = [(load_suite("s0_ref").scenes[0], REFERENCE_SEED)]
+    out += [(scene, seed) for seed in train_seeds for scene in train_scenes]
+    out += [(scene, seed) for seed in val_seeds for scene in val_scenes]
+    if eval_suite is not None:
+        out += [(scene, TEST_SEED) for scene in load_suite(eval_suite).scenes]
+    return out
+
+
 def train(cfg: TrainConfig | None = None, observer: Observer | None = None) -> JSTransModel:
     """Build the cross-paired training data from the ``train`` split and fit the mapper (``observer``: share
     observations with other runs under the same perception profile)."""
     cfg = cfg or TrainConfig()
     observer = observer or Observer(cfg.perception_profile)
     reference = reference_for(cfg.perception_profile, observer)
-    base_train, base_val = split_scenes(load_suite("train").scenes)
-    # Validation keeps the natural rotation prior (no rotation-flipped copies), so thresholds are chosen
-    # under the class balance stage S meets in use rather than the balanced one used for learning.
-    train_scenes = cross_paired(base_train)
-    val_scenes = [s for s in cross_paired(base_val) if not s.id.endswith(ROTATION_FLIP_SUFFIX)]
+    train_scenes, train_seeds, val_scenes, val_seeds = training_data(cfg)
     kw = {"kind": cfg.feature_kind, "observer": observer}
-    train_samples = samples_for(train_scenes, reference, cfg.train_seeds, **kw)  # type: ignore[arg-type]
-    # Validation perception seeds differ from the training ones, so no observation is seen twice.
-    val_seeds = [zlib.crc32(f"val{s}".encode()) % 100_000 for s in cfg.train_seeds]
+    train_samples = samples_for(train_scenes, reference, train_seeds, **kw)  # type: ignore[arg-type]
     val_samples = samples_for(val_scenes, reference, val_seeds, **kw)  # type: ignore[arg-type]
     LOG.info("JS-Trans data: %d train samples (%d scenes), %d validation samples (%d scenes)",
              len(train_samples), len(train_scenes), len(val_samples), len(val_scenes))
