@@ -69,6 +69,7 @@ def _package(root: Path) -> Path:
         "model/core.py": "A = 1\n", "perception/p.py": "P = 1\n", "planning/decompose/d.py": "D = 1\n",
         "planning/augment/s.py": "S = 1\n", "planning/topo/t.py": "T = 1\n", "cli.py": "CLI = 1\n",
         "execution/e.py": "E = 1\n", "data/models/jstrans/weights.pt": "w1", "data/prompts/few_shot.json": "[]",
+        "baselines/b.py": "B = 1\n", "evaluation/bench.py": "R = 1\n", "evaluation/pipeline.py": "Q = 1\n",
     }
     for name, text in files.items():
         (root / name).parent.mkdir(parents=True, exist_ok=True)
@@ -89,6 +90,9 @@ def _versions(root: Path) -> dict[str, dict[str, object]]:
     ("model/core.py", {"P", "D", "S", "T"}),  # shared code is every stage's code
     ("cli.py", set()),
     ("execution/e.py", set()),
+    ("baselines/b.py", set()),  # a baseline planner is no stage's code
+    ("evaluation/bench.py", set()),  # nor the bench's reports
+    ("evaluation/pipeline.py", {"P", "D", "S", "T"}),  # the runner is
 ])
 def test_the_code_version_changes_exactly_for_the_stages_that_read_a_file(
     tmp_path: Path, edited: str, changed: set[str]

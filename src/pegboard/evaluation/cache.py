@@ -59,7 +59,10 @@ STAGE_PACKAGES = {"P": "perception", "D": "planning/decompose", "S": "planning/a
 """Each pipeline stage's own package; stages never import each other, so a stage's code is every module of the
 package except the other stages' packages (and the CLI and execution, which no stage imports)."""
 
-NEVER_STAGE_CODE = ("cli.py", "execution")
+NEVER_STAGE_CODE = ("cli.py", "execution", "baselines", "evaluation/bench.py", "evaluation/figures.py",
+                    "evaluation/morphology.py")
+"""Modules no stage runs: the command line, the simulated cell, the baselines (planners beside the pipeline)
+and the evaluation's reports, so editing them keeps every cached stage output."""
 
 STAGE_EXTRA_CODE = {"P": ("execution/render.py", "execution/cell.py", "execution/geometry.py", "execution/robot.py")}
 """Modules outside a stage's package that its output depends on: learned P renders the scene with the cell."""
