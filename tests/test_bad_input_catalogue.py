@@ -138,7 +138,7 @@ CASES: dict[str, tuple[Setup, list[str]]] = {
     "execute-same-outputs": (lambda t: ["execute", str(t / "scene.json"), str(t / "plan.json"), "--video",
                                         str(t / "o.mp4"), "--trace", str(t / "o.mp4")], ["--trace", "--video"]),
     "train-out-file": (lambda t: ["train", "jstrans", "-o", str(t / "scene.json")], ["--out", "not a directory"]),
-    "train-out-foreign-dir": (lambda t: ["train", "jstrans", "-o", str(t)], ["--out", "not a JS-Trans checkpoint"]),
+    "train-out-foreign-dir": (lambda t: ["train", "jstrans", "-o", str(t)], ["--out", "not a model checkpoint"]),
     "export-nonempty": (lambda t: ["scenes", "export", "s0_ref", str(t)], ["not empty"]),
     "export-below-file": (lambda t: ["scenes", "export", "s0_ref", str(t / "plan.json" / "d")], ["not a directory"]),
     "generate-out-device": (lambda t: ["scenes", "generate", "s0_ref", "-o", os.devnull], ["/dev/null"]),

@@ -573,6 +573,11 @@ def bench(
     list_configs: Annotated[bool, typer.Option("--list", help="List the configurations and exit.")] = False,
     perception: Annotated[str, typer.Option(help="Stage P for every configuration not defined by its own: "
                                                  f"{', '.join(PERCEPTION_CHOICES)}.")] = DEFAULT_PERCEPTION,
+    run_all: Annotated[bool, typer.Option("--all", help="Replay every configuration that can run, then draw the "
+                                                        "evaluation figures (from the caches; implies --replay).")]
+    = False,
+    figures_dir: Annotated[Path, typer.Option("--figures", help="With --all: where the figures go.")]
+    = Path("benchmarks/results/figures/evaluation"),
 ) -> None:
     """Run (or replay) one configuration over a suite and write results/<config>/<suite>.json and .md
     (<suite>@<perception> with another --perception), beside the paper's row. Every configuration gets C0's
@@ -584,6 +589,11 @@ def bench(
         for c in CONFIGS.values():
             state = f"pending: {c.pending}" if c.pending else ("baseline" if c.baseline else "pipeline")
             out.print(f"{c.name:10s} {_esc(c.description)} [{_esc(state)}]", highlight=False)
+        return
+    if run_all:
+        if config is not None:
+            raise InputError("--all and --config: give one of them")
+        _bench_all(suite, out_dir, cache_dir, work_dir, limit, perception, figures_dir)
         return
     if config is None:
         raise InputError("--config: required (see --list)")
@@ -612,6 +622,41 @@ def bench(
     if skipped:
         err.print(f"warning: {skipped} scene(s) skipped, not in the LLM response cache")
     out.print(_esc(markdown(summary)), highlight=False, soft_wrap=True)
+
+
+def _bench_all(suite: str, out_dir: Path, cache_dir: Path | None, work_dir: Path | None, limit: int | None,
+               perception: str, figures_dir: Path) -> None:
+    """``bench --all``: every runnable configuration replayed over the suite, a summary table, the figures."""
+    from pegboard.evaluation.bench import CONFIGS, BenchError, run_bench
+    from pegboard.evaluation.cache import StageCache
+
+    _check_perception(perception)
+    scenes = _suite(suite).scenes[:limit] if limit else _suite(suite).scenes
+    target = _check_dir(out_dir, "--out")
+    stage_dir = _check_dir(cache_dir or _stage_cache_dir(), "--cache-dir")
+    work = _check_dir(work_dir or user_cache_dir() / "bench", "--work-dir")
+    figures = _check_dir(figures_dir, "--figures")
+    os.environ["PEGBOARD_LLM_CACHE_MODE"] = "replay"
+    table = Table("config", "scenes", "skipped", "success %", "indep.", "dep.", "avg unmet", box=None)
+    for name, c in CONFIGS.items():
+        if c.pending is not None or (c.perception is not None and perception not in (DEFAULT_PERCEPTION,
+                                                                                     c.perception)):
+            continue
+        try:
+            summary = run_bench(name, scenes, suite, cache=StageCache(stage_dir), work_dir=work, out_dir=target,
+                                perception=perception)
+        except BenchError as e:
+            raise InputError(str(e)) from None
+        t = summary["table2"] or {}
+        table.add_row(name, str(summary["scenes"]), str(len(summary["skipped"])),
+                      *(str(t.get(k, "-")) for k in ("success_rate_global", "success_rate_independent",
+                                                     "success_rate_dependent", "avg_unmet")))
+    out.print(table)
+    from pegboard.evaluation.figures import regenerate_figures
+
+    result = regenerate_figures(suite, cache=StageCache(stage_dir), figure_dir=figures,
+                                json_path=target / f"morphology_{suite}.json", limit=limit)
+    out.print(f"figures: {', '.join(result['figures'])} in {figures}", highlight=False)
 
 
 @app.command("perceive")
@@ -774,8 +819,8 @@ def bt_command(
             graph.write(str(tmp), format="png")
 
 
-_CHECKPOINT_FILES = frozenset({"config.json", "weights.pt", "metrics.json"})
-"""What ``train jstrans`` writes; a directory holding anything else is not replaced."""
+_CHECKPOINT_FILES = frozenset({"config.json", "weights.pt", "weights.safetensors", "metrics.json"})
+"""What ``train jstrans`` and ``train grhp`` write; a directory holding anything else is not replaced."""
 
 
 @contextmanager
@@ -788,13 +833,30 @@ def _checkpoint_dir(target: Path) -> Iterator[Path]:
             raise OutputError(f"--out {target}: cannot read directory ({e.strerror or e})") from None
         foreign = sorted(names - _CHECKPOINT_FILES)
         if foreign:
-            raise OutputError(f"--out {target}: holds files that are not a JS-Trans checkpoint "
+            raise OutputError(f"--out {target}: holds files that are not a model checkpoint "
                               f"({', '.join(foreign[:3])}); refusing to replace it")
     try:
         with atomic_write_dir(target, replace=True) as tmp:
             yield tmp
     except OutputError as e:
         raise OutputError(f"--out {e}") from None
+
+
+@train_app.command("grhp")
+def train_grhp(
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Where to write (default: the shipped copy).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Training seed.", **SeedOption)] = 0,
+) -> None:
+    """Train the C4 baseline's GNN (GRHP-style) by imitation of oracle plans on the train split (reproduces the
+    shipped weights byte for byte with the same seed). The output directory is replaced whole."""
+    from pegboard.baselines.grhp import shipped_model_dir
+    from pegboard.baselines.grhp_training import train_grhp as run_training
+
+    with _checkpoint_dir(out_dir or shipped_model_dir()) as tmp:
+        metrics = run_training(tmp, seed=seed)
+    out.print_json(json.dumps(metrics, default=str))
 
 
 @train_app.command("jstrans")

@@ -109,3 +109,22 @@ def test_a_run_on_learned_perception_writes_its_own_results(tmp_path: Path) -> N
     assert summary["perception"] == "learned-masks" and summary["scenes"] == 1
     assert (tmp_path / "o" / "D-fallback" / "dev@learned-masks.json").exists()
     assert not (tmp_path / "o" / "D-fallback" / "dev.json").exists()
+
+
+def test_all_and_config_together_are_one_line_exit_2(tmp_path: Path, run_cli: CliRunner) -> None:
+    code, output = run_cli(["bench", "--all", "--config", "C1", "--suite", "dev", "--out", str(tmp_path / "r")])
+    assert code == 2 and "--all and --config" in output and output.count("\n") <= 2, output
+
+
+@pytest.mark.slow
+def test_all_replays_every_runnable_configuration_and_draws_the_figures(tmp_path: Path, run_cli: CliRunner,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("matplotlib")
+    monkeypatch.setenv("PEGBOARD_LLM_CACHE_DIR", str(tmp_path / "llm"))  # nothing recorded: LLM rows skip
+    code, output = run_cli(["bench", "--all", "--suite", "dev", "--limit", "1", "--out", str(tmp_path / "r"),
+                            "--cache-dir", str(tmp_path / "c"), "--work-dir", str(tmp_path / "w"),
+                            "--figures", str(tmp_path / "f")])
+    assert code == 0, output
+    runnable = [n for n, c in CONFIGS.items() if c.pending is None]
+    assert all((tmp_path / "r" / n / "dev.json").exists() for n in runnable)
+    assert (tmp_path / "r" / "morphology_dev.json").exists() and any((tmp_path / "f").glob("*.png"))

@@ -113,6 +113,14 @@ def _llm_bt(observation: Observation, instruction: str) -> tuple[GlobalPlan | No
     return plan_llm_bt(observation, instruction)
 
 
+def _grhp(mask: str) -> Callable[[Observation, str], tuple[GlobalPlan | None, dict[str, Any]]]:
+    def plan(observation: Observation, instruction: str) -> tuple[GlobalPlan | None, dict[str, Any]]:
+        from pegboard.baselines.grhp import Mask, grhp_planner
+
+        return grhp_planner(Mask(mask))(observation, instruction)
+    return plan
+
+
 def _pddl(engine: str, variant: str) -> Callable[[Observation, str], tuple[GlobalPlan | None, dict[str, Any]]]:
     def plan(observation: Observation, instruction: str) -> tuple[GlobalPlan | None, dict[str, Any]]:
         from pegboard.baselines.pddl import plan_pddl
@@ -136,7 +144,9 @@ CONFIGS: dict[str, BenchConfig] = {c.name: c for c in (
                 baseline=_pddl("astar-lmcut", "paper"), paper="C2"),
     BenchConfig("C3", "LLM-as-BT (kios-style: the LLM writes the whole plan, dry-run FAIL feedback, 5 rounds)",
                 baseline=_llm_bt, paper="C3"),
-    BenchConfig("C4", "GRHP-style GNN over the fused scene and task graph", pending="not built yet", paper="C4"),
+    BenchConfig("C4", "GRHP-style GNN over the fused scene and task graph, greedy decoding masked by the action "
+                "table's preconditions", baseline=_grhp("preconditions"), paper="C4"),
+    BenchConfig("C4-unmasked", "the same GNN decoding without the precondition mask", baseline=_grhp("none")),
     BenchConfig("D-fallback", "C0 with stage D's language model replaced by the fallback template",
                 pipeline=_with_decompose(StageChoice("fallback-only", {"fallback": "canonical"}))),
     BenchConfig("D-oracle", "C0 with the oracle's basic local plans as stage D (upper bound, reads the truth)",
@@ -152,6 +162,8 @@ CONFIGS: dict[str, BenchConfig] = {c.name: c for c in (
     BenchConfig("A4-cross", "TOPO without cross-pair edges", pipeline=_topo_ablation(cross=False)),
     BenchConfig("A4-prune", "TOPO without pruning", pipeline=_topo_ablation(prune=False)),
     BenchConfig("A4-stage", "TOPO without staged sorting", pipeline=_topo_ablation(staged=False)),
+    BenchConfig("A4-poor", "T0 on poor inputs: C0 with stage S bypassed (the paper's S3 pass-through plans)",
+                pipeline=_with_augment(StageChoice("identity"))),
 )}
 
 

@@ -38,7 +38,7 @@ from pegboard.evaluation.association import associate, translate_global_plan, tr
 from pegboard.evaluation.cache import StageCache
 from pegboard.evaluation.metrics import planned_assemblies, scene_metrics, scene_pair_of
 from pegboard.evaluation.morphology import failure_cells, plan_morphology, unmet_tokens
-from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, SceneResult, StageChoice
+from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, SceneResult
 from pegboard.evaluation.stages import c0_config, default_registry
 from pegboard.io import atomic_write_bytes
 from pegboard.model import CheckReport, Dependency, GlobalPlan, PlanSource, Scene
@@ -119,25 +119,17 @@ class Replay:
     configuration that shares an earlier one's is not a key. The stage-D figures show the keys only."""
 
 
-def _poor_inputs() -> PipelineConfig:
-    """T0 on S3 inputs: C0 with stage S bypassed (the paper's "T0 (poor)" of A4)."""
-    c0 = c0_config()
-    return PipelineConfig(perception=c0.perception, decompose=c0.decompose, augment=StageChoice("identity"),
-                          topo=c0.topo)
-
-
 def default_configs() -> dict[str, Callable[[], PipelineConfig]]:
     """The configurations of the A4 figures: C0 (T0), the three TOPO ablations of the bench, and T0 on S3's
     pass-through plans (``A4-poor``)."""
     from pegboard.evaluation.bench import CONFIGS
 
     configs: dict[str, Callable[[], PipelineConfig]] = {"C0": c0_config}
-    for name in ("A4-cross", "A4-prune", "A4-stage"):
+    for name in ("A4-cross", "A4-prune", "A4-stage", "A4-poor"):
         pipeline = CONFIGS[name].pipeline
         if pipeline is None:
             raise ValueError(f"bench configuration {name} is not a pipeline configuration")
         configs[name] = pipeline
-    configs["A4-poor"] = _poor_inputs
     return configs
 
 
