@@ -218,7 +218,7 @@ class FramePerception:
         pegs = [k for k, d in enumerate(drafts) if perceived_part(d).kind is PartKind.PEG]
         holes = [k for k, d in enumerate(drafts) if perceived_part(d).kind is PartKind.HOLE]
         readings = {k: self._shape_size_reading(drafts[k], measured[k]) for k in (*pegs, *holes)}
-        parts = {(k, label): perceived_part(self._as_label(drafts[k], measured[k], *label))
+        parts = {(k, label): perceived_part(_read_as(drafts[k], *label))
                  for k in (*pegs, *holes) for label in readings[k]}
 
         def fit(i: int, j: int, a: tuple[Shape, float], b: tuple[Shape, float]) -> bool:
@@ -280,12 +280,8 @@ class FramePerception:
         return out
 
     def _as_label(self, inst: Instance, m: Measured, shape: Shape, size: float) -> Instance:
-        """The instance read as a peg or hole of this shape and size (yaw measured as that shape)."""
-        group = _IDENTITY_GROUP[inst.category]
-        suffix = group.split("_")[0]
-        dist = {label: (1.0 if label == f"{shape.value} {suffix}" else 0.0) for label in SEMANTIC_GROUPS[group].labels}
-        placed = self._geometry(inst.model_copy(update={"groups": {**inst.groups, group: dist}}), m)
-        return placed.model_copy(update={"size_mm": size})
+        """The instance read as a peg or hole of this shape and size, its yaw measured as that shape."""
+        return self._geometry(_read_as(inst, shape, size), m).model_copy(update={"size_mm": size})
 
     def _draft(self, frame: RGBDFrame, det: Detection, m: Measured, sem: Semantics) -> Instance:
         rows, cols = np.nonzero(det.mask)
@@ -309,6 +305,14 @@ class FramePerception:
             "size_mm": size, "stub_mm": stub if base.shape is Shape.HUB_GEAR else None,
             "pose": inst.pose.model_copy(update={"yaw_deg": yaw}),
         })
+
+
+def _read_as(inst: Instance, shape: Shape, size: float) -> Instance:
+    """A peg or hole read surely as this shape and size (everything else as it was)."""
+    group = _IDENTITY_GROUP[inst.category]
+    suffix = group.split("_")[0]
+    dist = {label: (1.0 if label == f"{shape.value} {suffix}" else 0.0) for label in SEMANTIC_GROUPS[group].labels}
+    return inst.model_copy(update={"groups": {**inst.groups, group: dist}, "size_mm": size})
 
 
 INFERRED_CONFIDENCE = 0.95
