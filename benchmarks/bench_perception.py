@@ -119,6 +119,9 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=user_cache_dir() / "perception" / "data")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--figures", type=Path, default=None)
+    parser.add_argument("--timing-only", action="store_true",
+                        help="only time perception per scene (maskrcnn beside masks, render apart); for a quiet "
+                             "machine, written to --json on its own")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.suite not in SUITES:
@@ -134,11 +137,14 @@ def main() -> None:
     pretrained = SemanticModel.load(stage="pretrained")
     calibration = SizeCalibration.load()
 
-    table_iv = {"finetuned": evaluate_semantic(finetuned, paths), "pretrained": evaluate_semantic(pretrained, paths)}
-    figures = [str(p) for p in plot_semantic({"fine-tuned": finetuned, "pretrained": pretrained}, paths,
-                                             args.figures)] if args.figures else []
-    det_suite = evaluate_detector(detector, paths)
-    det_val = evaluate_detector(detector, sample_paths(args.data, "val")) if sample_paths(args.data, "val") else None
+    if not args.timing_only:
+        table_iv = {"finetuned": evaluate_semantic(finetuned, paths),
+                    "pretrained": evaluate_semantic(pretrained, paths)}
+        figures = [str(p) for p in plot_semantic({"fine-tuned": finetuned, "pretrained": pretrained}, paths,
+                                                 args.figures)] if args.figures else []
+        det_suite = evaluate_detector(detector, paths)
+        det_val = evaluate_detector(detector, sample_paths(args.data, "val")) if sample_paths(args.data, "val") \
+            else None
 
     by_id = {s.id: s for s in scenes}
     rows: list[dict[str, Any]] = []
@@ -177,7 +183,15 @@ def main() -> None:
               "maskrcnn_s_max": max(r["maskrcnn_s"] for r in rows),
               "maskrcnn_plus_render_s_median": round(statistics.median(r["maskrcnn_s"] + r["render_s"]
                                                                         for r in rows), 3),
-              "render_cache_fill_s": round(render_cached_s, 1)}
+              "render_cache_fill_s": round(render_cached_s, 1),
+              "masks_over_maskrcnn": round(med("masks_s") / med("maskrcnn_s"), 3)}
+    if args.timing_only:
+        out = {"manifest": manifest({"suite": args.suite, "limit": args.limit, "timing_only": True},
+                                    {"render_depth_noise": suite.seed}), "timing": timing, "scenes": rows}
+        if args.json:
+            atomic_write_text(args.json, json.dumps(out, indent=1) + "\n")
+        print(json.dumps(timing, indent=1))
+        return
     table = {g: {"paper_pretrained": PAPER_TABLE_IV[g][:2], "paper_finetuned": PAPER_TABLE_IV[g][2:],
                  **{stage: {k: table_iv[stage]["groups"].get(g, {}).get(k) for k in ("n", "accuracy", "margin")}
                     for stage in ("pretrained", "finetuned")}} for g in TABLE_IV_GROUPS}
