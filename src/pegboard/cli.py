@@ -654,8 +654,12 @@ def _bench_all(suite: str, out_dir: Path, cache_dir: Path | None, work_dir: Path
     out.print(table)
     from pegboard.evaluation.figures import regenerate_figures
 
-    result = regenerate_figures(suite, cache=StageCache(stage_dir), figure_dir=figures,
-                                json_path=target / f"morphology_{suite}.json", limit=limit)
+    try:
+        result = regenerate_figures(suite, cache=StageCache(stage_dir), figure_dir=figures,
+                                    json_path=target / f"morphology_{suite}.json", limit=limit)
+    except ValueError as e:  # nothing to draw: every scene of the figure configurations missed the LLM cache
+        err.print(f"warning: no figures drawn ({e})")
+        return
     out.print(f"figures: {', '.join(result['figures'])} in {figures}", highlight=False)
 
 

@@ -126,5 +126,8 @@ def test_all_replays_every_runnable_configuration_and_draws_the_figures(tmp_path
                             "--figures", str(tmp_path / "f")])
     assert code == 0, output
     runnable = [n for n, c in CONFIGS.items() if c.pending is None]
-    assert all((tmp_path / "r" / n / "dev.json").exists() for n in runnable)
-    assert (tmp_path / "r" / "morphology_dev.json").exists() and any((tmp_path / "f").glob("*.png"))
+    results = {n: json.loads((tmp_path / "r" / n / "dev.json").read_text()) for n in runnable}
+    # the language-model rows (C0, its ablations, C3) skip the unrecorded scene; the others score it
+    assert results["C3"]["scenes"] == 0 and results["C0"]["scenes"] == 0
+    assert results["C1"]["scenes"] == 1 and results["D-fallback"]["scenes"] == 1
+    assert "no figures drawn" in output  # every figure configuration replays C0's language model

@@ -256,9 +256,13 @@ def _pipeline_scene(pipeline: Pipeline, scene: Scene) -> SceneOutcome:
 
 def _baseline_scene(planner: Callable[[Observation, str], tuple[GlobalPlan | None, dict[str, Any]]],
                     pipeline: Pipeline, scene: Scene) -> SceneOutcome:
+    from pegboard.llm import CacheMissError
+
     observation = pipeline.perceive(scene)
     try:
         plan, info = planner(observation, scene.task.instruction)
+    except CacheMissError:
+        raise  # a language-model baseline replaying an unrecorded prompt: the scene is skipped, not failed
     except (ValueError, RuntimeError) as err:  # an instruction the baseline cannot plan, a solver failure
         return _failed(scene, f"{type(err).__name__}: {err}")
     if plan is None:
