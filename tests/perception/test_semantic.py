@@ -250,3 +250,17 @@ def test_every_label_has_prompts() -> None:
     keys = label_keys()
     assert {(c, g.name) for c in Category for g in groups_for(c)} == {(c, g) for c, g, _ in keys}
     assert vocabulary(build_tokenizer(), all_prompts()).numel() > 0  # every prompt fits the context
+
+
+@pytest.mark.slow
+def test_a_run_stopped_by_its_budget_resumes_with_a_larger_one(tmp_path: Path) -> None:
+    """A budget that is hit keeps the stage open: the next run continues it to the same weights."""
+    data = _synthetic_crops(40, seed=5)
+    steps = StageSteps(pretrain=0, frozen=0, full=2)
+    straight, _ = run_stages(data, tmp_path / "a", seed=0, steps=steps, budget_s=1e9, progress=False)
+    _, capped = run_stages(data, tmp_path / "b", seed=0, steps=steps, budget_s=0.0, progress=False)
+    assert capped.budget_hit == "full" and capped.stage == "full"
+    resumed, run = run_stages(data, tmp_path / "b", seed=0, steps=steps, budget_s=1e9, progress=False)
+    assert run.stage == "done" and run.steps_done["full"] == 2
+    a, b = straight.state_dict(), resumed.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -32,8 +32,11 @@ from pegboard.perception.training.data import (
 TRAIN_SCENES = 700
 VAL_SCENES = 120
 DETECTOR_BUDGET_S = 90 * 60.0
-SEMANTIC_BUDGET_S = 30 * 60.0
-"""Safety caps on the two trainings (each runs a fixed number of steps; a cap that is hit is recorded)."""
+SEMANTIC_BUDGET_S = 60 * 60.0
+"""Safety caps on the two trainings, in wall seconds summed over resumes. Each training runs a fixed number of
+steps; a cap that is hit stops it short and is recorded (``budget_hit``), and such weights are not the shipped
+ones. The caps sit well above the shipped run on a contended 2-core machine (detector 53-74 min, CLIP 22-31 min)
+so that a slow machine does not change the result, only the time."""
 SUMMARY_FILE = "training.json"
 
 

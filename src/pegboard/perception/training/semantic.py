@@ -29,6 +29,7 @@ import hashlib
 import json
 import logging
 import math
+import shutil
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -435,12 +436,15 @@ def run_stages(data: CropSet, run_dir: Path, *, seed: int, steps: StageSteps, bu
             t_stage = time.monotonic() - state.wall_s.get(stage, 0.0)
             t_saved = time.monotonic()
             others = sum(v for k, v in state.wall_s.items() if k != stage)
+            capped = False
             try:
                 while state.step < total:
                     if others + time.monotonic() - t_stage > budget_s:
                         state.budget_hit = state.budget_hit or stage
-                        logger.warning("semantic training hit its %.0f s budget in %s at step %d", budget_s,
-                                       stage, state.step)
+                        logger.warning("semantic training hit its %.0f s budget in %s at step %d; its state is "
+                                       "kept, so a run with a larger budget resumes here", budget_s, stage,
+                                       state.step)
+                        capped = True
                         break
                     rng = np.random.default_rng([seed, stage_id[stage], state.step])
                     for group in opt.param_groups:
@@ -469,6 +473,9 @@ def run_stages(data: CropSet, run_dir: Path, *, seed: int, steps: StageSteps, bu
                 raise
             state.steps_done[stage] = state.step
             state.wall_s[stage] = time.monotonic() - t_stage
+            if capped:  # stopped short: keep the stage open (the weights written from here are flagged)
+                _save_state(state_path, model, opt, state, seed)
+                break
             model.eval()
             if on_stage_end is not None:
                 on_stage_end(stage, model)
@@ -483,6 +490,10 @@ def run_stages(data: CropSet, run_dir: Path, *, seed: int, steps: StageSteps, bu
 
 def _sibling(out_path: Path, suffix: str) -> Path:
     return out_path.with_name(f"{out_path.stem}{suffix}")
+
+
+PRETRAINED_RUN_FILE = "pretrained_stage.pt"
+"""The pretrained stage's weights as the run directory keeps them."""
 
 
 def train_semantic(data_root: Path, out_path: Path, *, seed: int = 0, run_dir: Path, budget_s: float,
@@ -509,13 +520,25 @@ def train_semantic(data_root: Path, out_path: Path, *, seed: int = 0, run_dir: P
         data = _cached_crops(train_paths, run_dir, seed=seed, progress=progress)
         crop_s = time.monotonic() - t_crop
 
+        # The pretrained stage is kept in the run directory too: a run resumed past pretraining into a fresh
+        # output directory copies it from there.
+        kept_pretrained = run_dir / PRETRAINED_RUN_FILE
+
         def on_stage_end(stage: str, model: Any) -> None:
             if stage == "pretrain":
-                save_checkpoint(model, pretrained_path, stage="pretrained", texts=texts,
+                save_checkpoint(model, kept_pretrained, stage="pretrained", texts=texts,
                                 meta={"seed": seed, "steps": steps.pretrain})
 
         model, run = run_stages(data, run_dir, seed=seed, steps=steps, budget_s=budget_s, progress=progress,
                                 on_stage_end=on_stage_end)
+        if run.stage != "done":
+            raise RuntimeError(f"semantic training stopped at its {budget_s:.0f} s budget in stage {run.stage} at "
+                               f"step {run.step}; no weights written. Run again with a larger budget to resume "
+                               f"(the state is in {run_dir})")
+        if not kept_pretrained.exists():
+            raise FileNotFoundError(f"{kept_pretrained}: the pretrained stage of this run is missing (the run "
+                                    f"directory predates it); delete {run_dir} to train again from the start")
+        shutil.copyfile(kept_pretrained, pretrained_path)
         save_checkpoint(model, out_path, stage="finetuned", texts=texts,
                         meta={"seed": seed, "steps": {"frozen": steps.frozen, "full": steps.full}})
         t_eval = time.monotonic()
