@@ -176,6 +176,21 @@ def test_debug_before_or_after_the_subcommand_adds_the_traceback_and_keeps_exit_
         assert "Traceback" in res.stderr and "error: nope.json: no such file" in res.stderr
 
 
+def _wait_until_blocked_on_the_fifo(pid: int, limit_s: float = 120.0) -> None:
+    """Until the process sleeps opening the FIFO (Linux: /proc/PID/wchan), so the signal cannot land in its
+    imports on a loaded machine; elsewhere a fixed pause."""
+    wchan = Path(f"/proc/{pid}/wchan")
+    if not wchan.exists():
+        time.sleep(5)
+        return
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline:
+        if wchan.read_text().strip() == "wait_for_partner":
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"process {pid} never blocked opening the FIFO")
+
+
 def test_ctrl_c_prints_interrupted_and_exits_130(tmp_path: Path) -> None:
     # A FIFO that nobody writes: the command blocks reading it until SIGINT arrives.
     fifo = tmp_path / "fifo.json"
@@ -183,7 +198,7 @@ def test_ctrl_c_prints_interrupted_and_exits_130(tmp_path: Path) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "pegboard.cli", "oracle", str(fifo), "-o", str(tmp_path / "o.json")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(5)  # past the imports: the command is now blocked opening the FIFO
+        _wait_until_blocked_on_the_fifo(proc.pid)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
