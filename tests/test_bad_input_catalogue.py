@@ -176,6 +176,14 @@ def test_debug_before_or_after_the_subcommand_adds_the_traceback_and_keeps_exit_
         assert "Traceback" in res.stderr and "error: nope.json: no such file" in res.stderr
 
 
+def _as_from_a_terminal() -> None:
+    """The child's SIGINT as a shell gives it: default and unblocked. A test process may hold SIGINT ignored or
+    blocked (a library's handler from an earlier test), and a child inherits both, which is not what the
+    command meets in use."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _wait_until_blocked_on_the_fifo(pid: int, limit_s: float = 120.0) -> None:
     """Until the process sleeps opening the FIFO (Linux: /proc/PID/wchan), so the signal cannot land in its
     imports on a loaded machine; elsewhere a fixed pause."""
@@ -196,7 +204,8 @@ def test_ctrl_c_prints_interrupted_and_exits_130(tmp_path: Path) -> None:
     fifo = tmp_path / "fifo.json"
     os.mkfifo(fifo)
     proc = subprocess.Popen([sys.executable, "-m", "pegboard.cli", "oracle", str(fifo), "-o", str(tmp_path / "o.json")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_as_from_a_terminal)
     try:
         _wait_until_blocked_on_the_fifo(proc.pid)
         proc.send_signal(signal.SIGINT)
