@@ -41,6 +41,7 @@ from scipy import stats
 
 from pegboard.evaluation.association import associate
 from pegboard.evaluation.cache import StageCache
+from pegboard.evaluation.choices import PERCEPTION_CHOICES
 from pegboard.evaluation.metrics import (
     PairMetrics,
     SceneMetrics,
@@ -51,7 +52,6 @@ from pegboard.evaluation.metrics import (
     table3,
 )
 from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, StageChoice
-from pegboard.evaluation.choices import PERCEPTION_CHOICES
 from pegboard.evaluation.stages import c0_config, default_registry
 from pegboard.io import atomic_write_text
 from pegboard.llm import CacheMissError, packaged_cache_dir
