@@ -54,11 +54,11 @@ def _score(obs: Any, scene: Any, acc: Counter[str]) -> None:
             if truth is not None:
                 acc["peg_correct" if inst.label("peg_identity") == truth else "peg_wrong"] += 1
     for rel in ("rests_on", "mounted_on"):
-        truth = {(p.id, getattr(p, rel)) for p in scene.parts if getattr(p, rel)}
+        true_pairs = {(p.id, getattr(p, rel)) for p in scene.parts if getattr(p, rel)}
         seen = {(ids.get(i.id), ids.get(getattr(i, rel))) for i in obs.instances if getattr(i, rel)}
-        acc[f"{rel}_tp"] += len(truth & seen)
-        acc[f"{rel}_fp"] += len(seen - truth)
-        acc[f"{rel}_fn"] += len(truth - seen)
+        acc[f"{rel}_tp"] += len(true_pairs & seen)
+        acc[f"{rel}_fp"] += len(seen - true_pairs)
+        acc[f"{rel}_fn"] += len(true_pairs - seen)
     try:
         pairs = select_pairs(obs, scene.task.instruction)
     except PairSelectionError:
