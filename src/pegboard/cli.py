@@ -602,10 +602,7 @@ def bench(
     if CONFIGS[config].pending:
         raise InputError(f"--config {config}: cannot run yet ({CONFIGS[config].pending})")
     _check_perception(perception)
-    scenes = _suite(suite).scenes[:limit] if limit else _suite(suite).scenes
-    target = _check_dir(out_dir, "--out")
-    stage_dir = _check_dir(cache_dir or _stage_cache_dir(), "--cache-dir")
-    work = _check_dir(work_dir or user_cache_dir() / "bench", "--work-dir")
+    scenes, target, stage_dir, work = _bench_inputs(suite, limit, out_dir, cache_dir, work_dir)
     if replay:
         os.environ["PEGBOARD_LLM_CACHE_MODE"] = "replay"
     try:
@@ -624,6 +621,14 @@ def bench(
     out.print(_esc(markdown(summary)), highlight=False, soft_wrap=True)
 
 
+def _bench_inputs(suite: str, limit: int | None, out_dir: Path, cache_dir: Path | None, work_dir: Path | None
+                  ) -> tuple[list[Scene], Path, Path, Path]:
+    """The scenes, results, stage-cache and per-scene directories of a bench run, each checked before work."""
+    scenes = _suite(suite).scenes[:limit] if limit else _suite(suite).scenes
+    return (list(scenes), _check_dir(out_dir, "--out"), _check_dir(cache_dir or _stage_cache_dir(), "--cache-dir"),
+            _check_dir(work_dir or user_cache_dir() / "bench", "--work-dir"))
+
+
 def _bench_all(suite: str, out_dir: Path, cache_dir: Path | None, work_dir: Path | None, limit: int | None,
                perception: str, figures_dir: Path) -> None:
     """``bench --all``: every runnable configuration replayed over the suite, a summary table, the figures."""
@@ -631,10 +636,7 @@ def _bench_all(suite: str, out_dir: Path, cache_dir: Path | None, work_dir: Path
     from pegboard.evaluation.cache import StageCache
 
     _check_perception(perception)
-    scenes = _suite(suite).scenes[:limit] if limit else _suite(suite).scenes
-    target = _check_dir(out_dir, "--out")
-    stage_dir = _check_dir(cache_dir or _stage_cache_dir(), "--cache-dir")
-    work = _check_dir(work_dir or user_cache_dir() / "bench", "--work-dir")
+    scenes, target, stage_dir, work = _bench_inputs(suite, limit, out_dir, cache_dir, work_dir)
     figures = _check_dir(figures_dir, "--figures")
     os.environ["PEGBOARD_LLM_CACHE_MODE"] = "replay"
     table = Table("config", "scenes", "skipped", "success %", "indep.", "dep.", "avg unmet", box=None)
