@@ -7,8 +7,11 @@ import json
 import re
 from pathlib import Path
 
+import pytest
+
 import pegboard
 from pegboard.evaluation.few_shot import few_shot_document, few_shot_path
+from pegboard.planning.decompose.prompt import ActionSet
 from pegboard.scenes import load_suite
 from pegboard.scenes.suites import FROZEN_SUITES, TUNING_SUITES
 
@@ -48,8 +51,9 @@ def test_the_scan_catches_a_named_scene(tmp_path: Path) -> None:
     assert named_scenes(tmp_path, ids) == ["tuned.py:1: b100_d06", "tuned.py:2: trial_d_llm02"]
 
 
-def test_few_shot_examples_come_from_the_train_split_only() -> None:
-    doc = json.loads(few_shot_path().read_text(encoding="utf-8"))
+@pytest.mark.parametrize("actions", list(ActionSet))
+def test_few_shot_examples_come_from_the_train_split_only(actions: ActionSet) -> None:
+    doc = json.loads(few_shot_path(actions).read_text(encoding="utf-8"))
     train = {s.id for s in load_suite("train").scenes}
     frozen = _frozen_ids()
     assert doc["source_suite"] == "train" and len(doc["examples"]) >= 3
@@ -57,11 +61,14 @@ def test_few_shot_examples_come_from_the_train_split_only() -> None:
         assert example["scene_id"] in train and example["scene_id"] not in frozen
         # Perception-style ids only: the model never sees a scene's part ids in an example.
         assert not re.search(r"\b(peg|hole|gear|shaft)_\d", example["world_state"] + example["plan"])
+    supportive = any(f'"{a}"' in e["plan"] for e in doc["examples"] for a in ("remove", "release", "align"))
+    assert supportive is (actions is ActionSet.ALL)  # only A2's examples show supportive steps
 
 
-def test_committed_few_shot_file_matches_its_generator() -> None:
-    assert few_shot_path().read_text(encoding="utf-8") == few_shot_document(), (
-        "data/prompts/few_shot.json drifted; regenerate with 'python -m pegboard.evaluation.few_shot'")
+@pytest.mark.parametrize("actions", list(ActionSet))
+def test_committed_few_shot_file_matches_its_generator(actions: ActionSet) -> None:
+    assert few_shot_path(actions).read_text(encoding="utf-8") == few_shot_document(actions), (
+        f"{few_shot_path(actions).name} drifted; regenerate with 'python -m pegboard.evaluation.few_shot'")
 
 
 def _layout(scene: object) -> tuple[object, ...]:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from pegboard.evaluation.bench import CONFIGS, BenchError, run_bench
+from pegboard.evaluation.bench import CONFIGS, BenchConfig, BenchError, pipeline_config, run_bench
 from pegboard.evaluation.cache import StageCache
 from pegboard.scenes.suites import load_suite
 
@@ -50,10 +50,13 @@ def test_baseline_gets_c0s_cached_observation(tmp_path: Path) -> None:
     assert summary["scenes"] == 2 and "table3" not in summary and summary["paper_table2"]["success_rate_global"] == 73.0
 
 
-def test_pending_and_unknown_configurations_refuse(tmp_path: Path, run_cli: CliRunner) -> None:
+def test_pending_and_unknown_configurations_refuse(tmp_path: Path, run_cli: CliRunner,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     with pytest.raises(BenchError, match="unknown configuration"):
         run_bench("C9", [], "dev", cache=StageCache(tmp_path), work_dir=tmp_path, out_dir=tmp_path, progress=False)
-    pending = next(name for name, c in CONFIGS.items() if c.pending)
+    # Every shipped configuration runs now; a pending one (a row whose parts are not built) must still refuse.
+    pending = "X-pending"
+    monkeypatch.setitem(CONFIGS, pending, BenchConfig(pending, "a test row", pending="its planner is not built"))
     for name, message in (("C9", "unknown configuration"), (pending, "cannot run yet")):
         code, output = run_cli(["bench", "--config", name, "--suite", "dev", "--out", str(tmp_path / "r")])
         assert code == 2 and message in output and output.count("\n") <= 2, output
@@ -131,3 +134,11 @@ def test_all_replays_every_runnable_configuration_and_draws_the_figures(tmp_path
     assert results["C3"]["scenes"] == 0 and results["C0"]["scenes"] == 0
     assert results["C1"]["scenes"] == 1 and results["D-fallback"]["scenes"] == 1
     assert "no figures drawn" in output  # every figure configuration replays C0's language model
+
+
+def test_a2_gives_stage_d_all_six_actions_and_bypasses_jstrans() -> None:
+    config = pipeline_config(CONFIGS["A2"])
+    c0 = pipeline_config(CONFIGS["C0"])
+    assert config.decompose.backend == c0.decompose.backend == "llm"
+    assert config.decompose.options["actions"] == "all" and config.augment.backend == "identity"
+    assert config.perception == c0.perception and config.topo == c0.topo  # C0's upstream P cache is reused

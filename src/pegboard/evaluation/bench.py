@@ -94,6 +94,17 @@ def _with_augment(choice: StageChoice) -> Callable[[], PipelineConfig]:
     return config
 
 
+def _all_actions() -> PipelineConfig:
+    """A2: stage D's model writes whole local plans with all six actions; stage S (JS-Trans) is bypassed.
+
+    No wall-clock budget per pair: its long degenerate answers made recording rounds on a loaded machine run
+    into the budget, and a replay (instant) then asked for rounds the recording never made."""
+    c0 = c0_config()
+    options = {**c0.decompose.options, "actions": "all", "pair_deadline_s": None}
+    return PipelineConfig(perception=c0.perception, decompose=StageChoice(c0.decompose.backend, options),
+                          augment=StageChoice("identity"), topo=c0.topo)
+
+
 def _learned_embedding() -> PipelineConfig:
     c0 = c0_config(perception="learned")
     return PipelineConfig(perception=c0.perception, decompose=c0.decompose,
@@ -153,8 +164,8 @@ CONFIGS: dict[str, BenchConfig] = {c.name: c for c in (
                 pipeline=_with_decompose(StageChoice("oracle"))),
     BenchConfig("A1", "C0 with the generic (pretrained) CLIP stage in learned perception",
                 pipeline=_with_perception("learned-pretrained"), perception="learned-pretrained"),
-    BenchConfig("A2", "LLM with all six actions, JS-Trans bypassed",
-                pending="not built yet: needs the six-action prompt and its recorded responses"),
+    BenchConfig("A2", "the LLM writes whole local plans with all six actions; JS-Trans bypassed",
+                pipeline=_all_actions),
     BenchConfig("A3.1", "C0 on learned perception with JS-Trans on image-embedding differences (its checkpoint "
                 "is trained on learned perception)", pipeline=_learned_embedding, perception="learned"),
     BenchConfig("A3.2", "JS-Trans on raw logit differences (its own checkpoint, same training recipe)",

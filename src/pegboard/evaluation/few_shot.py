@@ -14,6 +14,9 @@ train split, so no reporting suite can have shaped them:
 The result is committed as ``data/prompts/few_shot.json`` (stage D reads that file and never imports this
 module, which reads the truth); a test regenerates it and compares bytes. Regenerate with
 ``python -m pegboard.evaluation.few_shot``.
+
+Ablation A2's prompt (all six actions) gets ``data/prompts/few_shot_all_actions.json``: the same cases and
+scenes, with the oracle's whole minimal local plan (its supportive steps in the plan's order).
 """
 
 from __future__ import annotations
@@ -26,16 +29,16 @@ from importlib import resources
 from pathlib import Path
 
 from pegboard.model import BASIC_ACTIONS, Observation, Pair, PairType, Scene
+from pegboard.model.plan import topological_steps
 from pegboard.perception import oracle_observation
 from pegboard.perception.standin import INSTANCE_ID_FORMAT
-from pegboard.planning.decompose.prompt import PLAN_CUE, plan_json, render_world_state
+from pegboard.planning.decompose.prompt import FEW_SHOT_FILES, PLAN_CUE, ActionSet, plan_json, render_world_state
 from pegboard.planning.decompose.world_state import build_world_state
 from pegboard.scenes import load_suite
 from pegboard.world import local_plan
 from pegboard.world.state import is_misaligned
 
 SOURCE_SUITE = "train"
-FEW_SHOT_FILE = "few_shot.json"
 SCHEMA_VERSION = 1
 
 
@@ -84,7 +87,7 @@ def _renamed(scene: Scene) -> tuple[Observation, dict[str, str]]:
     return obs.model_copy(update={"instances": instances}), mapping
 
 
-def build_examples(scenes: list[Scene]) -> list[dict[str, str]]:
+def build_examples(scenes: list[Scene], actions: ActionSet = ActionSet.BASIC) -> list[dict[str, str]]:
     """The examples (see the module docstring), each ``{"case", "scene_id", "world_state", "plan"}``."""
     used: set[str] = set()
     out: list[dict[str, str]] = []
@@ -98,7 +101,9 @@ def build_examples(scenes: list[Scene]) -> list[dict[str, str]]:
             obs, mapping = _renamed(scene)
             renamed = pair.model_copy(update={"id": f"{mapping[pair.male]}-{mapping[pair.female]}",
                                               "male": mapping[pair.male], "female": mapping[pair.female]})
-            steps = [s for s in local_plan(scene, pair).nodes if s.action in BASIC_ACTIONS]
+            oracle = local_plan(scene, pair)
+            ordered = topological_steps(list(oracle.nodes), list(oracle.edges))
+            steps = [s for s in ordered if actions is ActionSet.ALL or s.action in BASIC_ACTIONS]
             steps = [s.model_copy(update={
                 "target": mapping[s.target],
                 "params": {k: mapping.get(v, v) if isinstance(v, str) else v for k, v in s.params.items()},
@@ -111,31 +116,35 @@ def build_examples(scenes: list[Scene]) -> list[dict[str, str]]:
     return out
 
 
-def few_shot_document() -> str:
-    """The canonical text of ``data/prompts/few_shot.json``."""
+def few_shot_document(actions: ActionSet = ActionSet.BASIC) -> str:
+    """The canonical text of the committed examples for ``actions`` (``few_shot.json`` for the basic ones)."""
     doc = {
         "schema_version": SCHEMA_VERSION,
         "source_suite": SOURCE_SUITE,
         "generator": "python -m pegboard.evaluation.few_shot",
         "plan_cue": PLAN_CUE,
-        "examples": build_examples(list(load_suite(SOURCE_SUITE).scenes)),
+        "actions": actions.value,
+        "examples": build_examples(list(load_suite(SOURCE_SUITE).scenes), actions),
     }
+    if actions is ActionSet.BASIC:
+        del doc["actions"]  # the basic file predates the field; its bytes (and C0's cache keys) stay the same
     return json.dumps(doc, indent=1) + "\n"
 
 
-def few_shot_path() -> Path:
-    """Where the committed examples live inside the package data."""
-    return Path(str(resources.files("pegboard") / "data" / "prompts" / FEW_SHOT_FILE))
+def few_shot_path(actions: ActionSet = ActionSet.BASIC) -> Path:
+    """Where the committed examples for ``actions`` live inside the package data."""
+    return Path(str(resources.files("pegboard").joinpath(*FEW_SHOT_FILES[actions])))
 
 
 def main() -> int:
-    """Regenerate the committed file (``python -m pegboard.evaluation.few_shot``)."""
+    """Regenerate the committed files (``python -m pegboard.evaluation.few_shot``)."""
     from pegboard.io import atomic_write_text
 
-    path = few_shot_path()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, few_shot_document())
-    print(path)  # noqa: T201 - a developer command's one line of output
+    for actions in ActionSet:
+        path = few_shot_path(actions)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, few_shot_document(actions))
+        print(path)  # noqa: T201 - a developer command's one line of output
     return 0
 
 

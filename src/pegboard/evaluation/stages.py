@@ -13,6 +13,7 @@ from typing import Any
 from pegboard.evaluation.choices import PERCEPTION_CHOICES
 from pegboard.evaluation.pipeline import PipelineConfig, PipelineError, StageChoice, StageRegistry
 from pegboard.model import GlobalPlan, LocalPlanSet, Observation, Scene
+from pegboard.planning.decompose.loop import PAIR_DEADLINE_S
 
 
 def perceive_noisy_truth(scene: Scene, *, profile: str = "finetuned", seed: int = 0) -> Observation:
@@ -93,19 +94,35 @@ def decompose_llm(
     seed: int = 0,
     cache_mode: str | None = None,
     fallback: str = "canonical",
+    actions: str = "basic",
+    pair_deadline_s: float | None = PAIR_DEADLINE_S,
 ) -> LocalPlanSet:
     """D: LLM local task graphs with the sanity loop; ``llm`` names a backend/profile (default: configured).
 
     ``fallback`` is what a pair gets after ``max_rounds`` rejected rounds: ``canonical`` (the paper's
     FallbackPlan, C0) or ``bfs`` (a complete search over basic actions; see
-    :class:`~pegboard.planning.decompose.loop.FallbackKind`).
+    :class:`~pegboard.planning.decompose.loop.FallbackKind`). ``actions="all"`` is ablation A2: the model writes
+    the whole local plan with all six actions and nothing is deferred to stage S (see
+    :class:`~pegboard.planning.decompose.prompt.ActionSet`). ``pair_deadline_s`` bounds one pair's rounds in
+    wall-clock seconds (None: no bound; a recorded benchmark row needs that, or the rounds it records depend on
+    the machine's load and a replay asks for a round the recording never made).
     """
     from pegboard.llm import make_llm
     from pegboard.planning.decompose import LoopConfig
+    from pegboard.planning.decompose.loop import MAX_NEW_TOKENS, MAX_NEW_TOKENS_ALL_ACTIONS, MAX_PLAN_STEPS_ALL_ACTIONS
+    from pegboard.planning.decompose.prompt import MAX_PLAN_STEPS, ActionSet
 
+    try:
+        action_set = ActionSet(actions)
+    except ValueError:
+        raise PipelineError(f"unknown action set {actions!r}; known: "
+                            f"{', '.join(a.value for a in ActionSet)}") from None
     backend = make_llm(llm, cache_mode=cache_mode)
+    complete = action_set is ActionSet.ALL
     config = LoopConfig(max_rounds=max_rounds, history_window=history_window, seed=seed, record_prompts=False,
-                        fallback=_fallback_kind(fallback))
+                        fallback=_fallback_kind(fallback), actions=action_set, pair_deadline_s=pair_deadline_s,
+                        max_tokens=MAX_NEW_TOKENS_ALL_ACTIONS if complete else MAX_NEW_TOKENS,
+                        max_steps=MAX_PLAN_STEPS_ALL_ACTIONS if complete else MAX_PLAN_STEPS)
     return _decompose(observation, instruction, backend, config)
 
 

@@ -24,13 +24,14 @@ from pegboard.planning.decompose.prompt import (
     MAX_PLAN_STEPS,
     ROLE_TYPED,
     STOP_SEQUENCES,
+    ActionSet,
     HistoryEntry,
     build_prompt,
     plan_json,
     plan_schema,
 )
 from pegboard.planning.decompose.sanity import PairContext, dry_run_check, rule_prune
-from pegboard.world.actions import step_for
+from pegboard.world.actions import held_part, step_for
 
 logger = logging.getLogger(__name__)
 
@@ -38,6 +39,11 @@ MAX_ROUNDS = 5
 HISTORY_WINDOW = 3
 MAX_NEW_TOKENS = 96
 """Enough for an 8-step compact plan with the grammar (about 9 tokens per step)."""
+MAX_PLAN_STEPS_ALL_ACTIONS = 10
+"""With all six actions (A2): the basic four plus up to six supportive steps (the train split's oracle local
+plans need at most three)."""
+MAX_NEW_TOKENS_ALL_ACTIONS = 160
+"""Room for a 10-step plan (remove steps name two parts)."""
 FIRST_TEMPERATURE = 0.0
 RETRY_TEMPERATURE = 1.0
 """Greedy first; later rounds sample, so a repeated prompt can still yield a different plan."""
@@ -83,6 +89,9 @@ class LoopConfig:
     pair_deadline_s: float | None = PAIR_DEADLINE_S
     """Wall-clock budget of one pair's rounds: no new round starts after it (the pair falls back, and the
     attempt says why). Each call has its own deadline in the backend; this bounds their sum. None: no budget."""
+    actions: ActionSet = ActionSet.BASIC
+    """``ALL`` is ablation A2: the model writes the whole local plan with all six actions, the rule layer keeps
+    supportive steps, and the dry run defers nothing (no stage S follows)."""
 
 
 @dataclass
@@ -125,14 +134,32 @@ def fallback_plan(ctx: PairContext, kind: FallbackKind = FallbackKind.CANONICAL)
     return canonical_plan(ctx)
 
 
+def supportive_parts(ctx: PairContext) -> list[str]:
+    """Parts other than the pair's that a complete local plan may act on: what rests on the pair's parts
+    (recursively: a blocker's blocker must go first) and the held part (sorted, for a stable schema)."""
+    on = [(t.args[0], t.args[1]) for t in ctx.start if t.key == "on" and len(t.args) == 2]
+    found: set[str] = set()
+    frontier = {ctx.pair.male, ctx.pair.female}
+    while frontier:
+        above = {b for b, x in on if x in frontier and b not in found}
+        found |= above
+        frontier = above
+    held = held_part(ctx.start)
+    if held is not None:
+        found.add(held)
+    return sorted(found - {ctx.pair.male, ctx.pair.female})
+
+
 def generate_and_validate(
     ws: WorldState, ctx: PairContext, llm: LLMBackend, config: LoopConfig | None = None
 ) -> LoopOutcome:
     """Algorithm 2 for one pair. Raises :class:`LLMUnavailableError` only if the backend cannot be reached."""
     config = config or LoopConfig()
     known = set(ctx.kinds)
+    complete = config.actions is ActionSet.ALL
     schema = plan_schema(ctx.pair.male, ctx.pair.female, ctx.kinds, role_typed=config.role_typed_schema,
-                         max_steps=config.max_steps)
+                         max_steps=config.max_steps, actions=config.actions,
+                         others=supportive_parts(ctx) if complete else ())
     history: list[HistoryEntry] = []
     attempts: list[Attempt] = []
     calls: list[LLMCall] = []
@@ -144,7 +171,7 @@ def generate_and_validate(
                 f"after {k - 1} round(s)"]))
             break
         window = history[-config.history_window:] if config.history_window > 0 else []
-        prompt = build_prompt(ws, window)
+        prompt = build_prompt(ws, window, config.actions)
         temperature = config.first_temperature if k == 1 else config.retry_temperature
         text = ""
         try:
@@ -172,11 +199,11 @@ def generate_and_validate(
         steps, edges = parsed.steps, parsed.edges
         # The rule layer rewrites chains; a model that gave its own DAG edges is dry-run as given.
         if parsed.ok and not parsed.edges:
-            rules = rule_prune(parsed.steps, ctx)
+            rules = rule_prune(parsed.steps, ctx, basic_only=not complete)
             guide, steps, edges = rules.guide, rules.steps, rules.edges
         deferred: list[str] = []
         if not fail:
-            check = dry_run_check(steps, edges, ctx)
+            check = dry_run_check(steps, edges, ctx, defer_supportive=not complete)
             fail, deferred = check.fail, check.deferred
         accepted = not fail
         attempts.append(Attempt(

@@ -13,6 +13,11 @@ The output schema is derived from the action table: each step is ``[action, targ
 order of the action's roles, and every part slot lists only the pair's parts whose perceived kind the role
 accepts (so ``pick`` can name only a movable part). :data:`ROLE_TYPED` can be switched off to offer every part
 in every slot (an ablation that shows how much the grammar helps).
+
+Ablation A2 (:class:`ActionSet` ``ALL``) gives the model all six actions: the intro lists release, remove and
+align too, the worked examples (``data/prompts/few_shot_all_actions.json``, the same train-split cases) show the
+oracle's whole local plan with its supportive steps, and the schema offers every action over the pair's parts,
+the parts stacked on them and the held part. Stage S is bypassed in that ablation, so the plan must be complete.
 """
 
 from __future__ import annotations
@@ -21,11 +26,22 @@ import functools
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import Enum
 from importlib import resources
 from typing import Any
 
 from pegboard.model import BASIC_ACTIONS, ActionName, ComponentState, PartKind, PlanStep, WorldState
 from pegboard.world import ACTION_TABLE, RoleSource
+
+
+class ActionSet(str, Enum):
+    """Which actions stage D's model may write."""
+
+    BASIC = "basic"
+    """localize, pick, insert: the paper's stage D (stage S adds the supportive actions)."""
+    ALL = "all"
+    """All six actions, the whole local plan from the model (ablation A2, with stage S bypassed)."""
+
 
 PLAN_KEY = "steps"
 PLAN_CUE = "plan: "
@@ -39,6 +55,17 @@ INTRO = """Robot assembly planner. Plan ONE pair using only these basic actions:
 ["insert", X, Y] = put the held male X into (or onto) the female Y.
 A part must be localized before it is picked; picking moves it. The female must be localized before insert.
 If the gripper already holds the male, do not pick it again. Ignore blockers and rotation: other modules handle them.
+Answer with JSON only.
+"""
+
+INTRO_ALL = """Robot assembly planner. Plan ONE pair completely using these actions:
+["localize", X] = look at part X and record its pose; ["pick", X] = grasp the male part X;
+["insert", X, Y] = put the held male X into (or onto) the female Y;
+["release", X] = put down the held part X (the gripper must be empty before a pick);
+["remove", X, B] = take the blocker B off part X (a part "under B" must be cleared before it is picked or used);
+["align", Y] = turn the misaligned female Y to match the held male (before insert).
+A part must be localized before it is picked; picking moves it. The female must be localized before insert.
+If the gripper already holds the male, do not pick it again.
 Answer with JSON only.
 """
 
@@ -102,35 +129,41 @@ def _example(ws: str, plan: str) -> str:
 
 FEW_SHOT_FILE = ("data", "prompts", "few_shot.json")
 """The worked examples, derived from the train split by :mod:`pegboard.evaluation.few_shot` and committed."""
+FEW_SHOT_FILES: dict[ActionSet, tuple[str, ...]] = {
+    ActionSet.BASIC: FEW_SHOT_FILE,
+    ActionSet.ALL: ("data", "prompts", "few_shot_all_actions.json"),
+}
+INTROS: dict[ActionSet, str] = {ActionSet.BASIC: INTRO, ActionSet.ALL: INTRO_ALL}
 
 
-def load_examples() -> tuple[str, ...]:
+def load_examples(actions: ActionSet = ActionSet.BASIC) -> tuple[str, ...]:
     """The committed worked examples as prompt text (world state, then the plan cue and the plan).
 
     No example shows a history: with one, gemma-3-270m copied the example's faulty tried plan into its first
     answers (found on a bench100 sample before the split discipline; not re-measured since).
     """
-    path = resources.files("pegboard").joinpath(*FEW_SHOT_FILE)
+    relpath = FEW_SHOT_FILES[actions]
+    path = resources.files("pegboard").joinpath(*relpath)
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
         return tuple(_example(e["world_state"], e["plan"]) for e in doc["examples"])
     except (OSError, ValueError, KeyError, TypeError) as err:
-        raise RuntimeError(f"{'/'.join(FEW_SHOT_FILE)} in the pegboard package is missing or malformed ({err}); "
+        raise RuntimeError(f"{'/'.join(relpath)} in the pegboard package is missing or malformed ({err}); "
                            "regenerate it with 'python -m pegboard.evaluation.few_shot'") from err
 
 
 @functools.cache
-def few_shot_prefix() -> str:
+def few_shot_prefix(actions: ActionSet = ActionSet.BASIC) -> str:
     """The fixed prefix of every stage-D prompt (never formatted per call: llama.cpp reuses its KV cache).
 
     Read once from the committed file (a pure function of package data, so caching it is safe)."""
-    return INTRO + "\n" + "\n".join(load_examples()) + "\n"
+    return INTROS[actions] + "\n" + "\n".join(load_examples(actions)) + "\n"
 
 
-def build_prompt(ws: WorldState, history: Sequence[HistoryEntry]) -> str:
+def build_prompt(ws: WorldState, history: Sequence[HistoryEntry], actions: ActionSet = ActionSet.BASIC) -> str:
     """Prefix + world state + history (oldest first) + the plan cue."""
     hist = "".join(entry.render() + "\n" for entry in history)
-    return f"{few_shot_prefix()}{render_world_state(ws)}\n{hist}{PLAN_CUE}"
+    return f"{few_shot_prefix(actions)}{render_world_state(ws)}\n{hist}{PLAN_CUE}"
 
 
 ROLE_TYPED = True
@@ -143,11 +176,17 @@ def plan_schema(
     *,
     role_typed: bool = ROLE_TYPED,
     max_steps: int = MAX_PLAN_STEPS,
+    actions: ActionSet = ActionSet.BASIC,
+    others: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """JSON schema of a compact basic-action plan for one pair, derived from the action table's roles."""
-    parts = [male, female]
+    """JSON schema of a compact plan for one pair, derived from the action table's roles.
+
+    ``actions`` picks the vocabulary (basic, or all six); ``others`` are further parts a slot may name (with
+    all six actions: the parts stacked on the pair's parts and the held part, which remove and release act on).
+    """
+    parts = [male, female, *(p for p in others if p not in (male, female))]
     variants: list[dict[str, Any]] = []
-    for action in BASIC_ACTIONS:
+    for action in (BASIC_ACTIONS if actions is ActionSet.BASIC else tuple(ActionName)):
         schema = ACTION_TABLE[action]
         slots: list[dict[str, Any]] = [{"const": action.value}]
         for role in schema.roles:

@@ -21,7 +21,9 @@ by stage S. So a missing precondition is *deferred to stage S*, not a ``FAIL:``,
 3. no earlier step of this plan deleted it.
 
 Conditions 2 and 3 keep the relaxation honest: a deviation that is in the scene is stage S's job, but a token
-the plan itself destroyed (picking a second part, inserting twice) is the plan's fault and fails.
+the plan itself destroyed (picking a second part, inserting twice) is the plan's fault and fails. With
+``defer_supportive=False`` (ablation A2: the model writes the whole plan and no stage S follows) nothing is
+deferred.
 """
 
 from __future__ import annotations
@@ -219,8 +221,10 @@ def is_deferred(token_text: str, start: State, deleted: set[Token]) -> bool:
     return token.key in SUPPORTIVE_TOKEN_KEYS and token not in start and token not in deleted
 
 
-def dry_run_check(steps: Sequence[PlanStep], edges: Sequence[tuple[str, str]], ctx: PairContext) -> DryRunResult:
-    """The dry-run layer: FAIL: lines for unmet preconditions and an unreached goal, deferred supportive needs."""
+def dry_run_check(steps: Sequence[PlanStep], edges: Sequence[tuple[str, str]], ctx: PairContext, *,
+                  defer_supportive: bool = True) -> DryRunResult:
+    """The dry-run layer: FAIL: lines for unmet preconditions and an unreached goal, deferred supportive needs
+    (none when ``defer_supportive`` is False)."""
     if not steps:
         return DryRunResult(fail=[f"{FAIL_EMPTY}: no steps left to check"], deferred=[], final_state=ctx.start)
     order = topological_order(steps, edges)
@@ -233,7 +237,7 @@ def dry_run_check(steps: Sequence[PlanStep], edges: Sequence[tuple[str, str]], c
         if outcome.error:
             fail.append(f"{message}: {_label(outcome.step)}: {outcome.error.split(': ', 1)[-1]}")
             continue
-        hard = [t for t in outcome.missing if not is_deferred(t, ctx.start, deleted)]
+        hard = [t for t in outcome.missing if not (defer_supportive and is_deferred(t, ctx.start, deleted))]
         soft = [t for t in outcome.missing if t not in hard]
         if hard:
             fail.append(f"{message}: {_label(outcome.step)} missing {', '.join(hard)}")
