@@ -24,6 +24,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from pegboard.evaluation.choices import DEFAULT_PERCEPTION, PERCEPTION_CHOICES
+from pegboard.evaluation.executors import SceneExecutor
 from pegboard.io import (
     InputError,
     OutputError,
@@ -578,12 +579,27 @@ def bench(
     = False,
     figures_dir: Annotated[Path, typer.Option("--figures", help="With --all: where the figures go.")]
     = Path("benchmarks/results/figures/evaluation"),
+    executor: Annotated[str, typer.Option(help="Where scenes run: local (this process) or ray (one Ray task per "
+                                               "scene; LLM calls follow the PEGBOARD_LLM* environment).")]
+    = "local",
+    ray_address: Annotated[str | None, typer.Option(help="With --executor ray: the cluster to join (auto, "
+                                                         "ray://host:10001); default: a local Ray instance.")]
+    = None,
 ) -> None:
     """Run (or replay) one configuration over a suite and write results/<config>/<suite>.json and .md
     (<suite>@<perception> with another --perception), beside the paper's row. Every configuration gets C0's
     cached stage-P Observations of the same perception. Resumable after Ctrl-C."""
     from pegboard.evaluation.bench import CONFIGS, BenchError, run_bench
     from pegboard.evaluation.cache import StageCache
+    from pegboard.evaluation.executors import ExecutorError, ExecutorKind, make_executor
+
+    if executor not in {k.value for k in ExecutorKind}:
+        raise InputError(f"--executor: unknown executor {executor!r}; known: "
+                         f"{', '.join(k.value for k in ExecutorKind)}")
+    try:
+        runner = make_executor(executor, address=ray_address)
+    except ExecutorError as e:
+        raise InputError(str(e)) from None
 
     if list_configs:
         for c in CONFIGS.values():
@@ -593,7 +609,7 @@ def bench(
     if run_all:
         if config is not None:
             raise InputError("--all and --config: give one of them")
-        _bench_all(suite, out_dir, cache_dir, work_dir, limit, perception, figures_dir)
+        _bench_all(suite, out_dir, cache_dir, work_dir, limit, perception, figures_dir, runner)
         return
     if config is None:
         raise InputError("--config: required (see --list)")
@@ -607,8 +623,8 @@ def bench(
         os.environ["PEGBOARD_LLM_CACHE_MODE"] = "replay"
     try:
         summary = run_bench(config, scenes, suite, cache=StageCache(stage_dir), work_dir=work, out_dir=target,
-                            perception=perception)
-    except BenchError as e:
+                            perception=perception, executor=runner)
+    except (BenchError, ExecutorError) as e:
         raise InputError(str(e)) from None
     from pegboard.evaluation.bench import markdown
 
@@ -630,10 +646,11 @@ def _bench_inputs(suite: str, limit: int | None, out_dir: Path, cache_dir: Path 
 
 
 def _bench_all(suite: str, out_dir: Path, cache_dir: Path | None, work_dir: Path | None, limit: int | None,
-               perception: str, figures_dir: Path) -> None:
+               perception: str, figures_dir: Path, runner: SceneExecutor) -> None:
     """``bench --all``: every runnable configuration replayed over the suite, a summary table, the figures."""
     from pegboard.evaluation.bench import CONFIGS, BenchError, run_bench
     from pegboard.evaluation.cache import StageCache
+    from pegboard.evaluation.executors import ExecutorError
 
     _check_perception(perception)
     scenes, target, stage_dir, work = _bench_inputs(suite, limit, out_dir, cache_dir, work_dir)
@@ -646,8 +663,8 @@ def _bench_all(suite: str, out_dir: Path, cache_dir: Path | None, work_dir: Path
             continue
         try:
             summary = run_bench(name, scenes, suite, cache=StageCache(stage_dir), work_dir=work, out_dir=target,
-                                perception=perception)
-        except BenchError as e:
+                                perception=perception, executor=runner)
+        except (BenchError, ExecutorError) as e:
             raise InputError(str(e)) from None
         t = summary["table2"] or {}
         table.add_row(name, str(summary["scenes"]), str(len(summary["skipped"])),

@@ -24,6 +24,7 @@ from typing import Any
 from pegboard.evaluation.association import associate, translate_global_plan
 from pegboard.evaluation.cache import StageCache
 from pegboard.evaluation.choices import DEFAULT_PERCEPTION, PERCEPTION_CHOICES
+from pegboard.evaluation.executors import LocalExecutor, SceneExecutor, SceneJob
 from pegboard.evaluation.metrics import SceneMetrics, as_rows, pair_metrics, scene_metrics, table2, table3
 from pegboard.evaluation.pipeline import Pipeline, PipelineConfig, PipelineError, StageChoice
 from pegboard.evaluation.stages import c0_config, default_registry
@@ -344,9 +345,13 @@ def results_name(suite: str, perception: str = DEFAULT_PERCEPTION) -> str:
 
 
 def run_bench(config_name: str, scenes: Sequence[Scene], suite: str, *, cache: StageCache, work_dir: Path,
-              out_dir: Path, progress: bool = True, perception: str = DEFAULT_PERCEPTION) -> dict[str, Any]:
+              out_dir: Path, progress: bool = True, perception: str = DEFAULT_PERCEPTION,
+              executor: SceneExecutor | None = None) -> dict[str, Any]:
     """Run one configuration over ``scenes`` (resumable; see the module docstring) with the stage-P choice
-    ``perception`` and write its results (``out_dir/<config>/<suite>[@<perception>].json``)."""
+    ``perception`` and write its results (``out_dir/<config>/<suite>[@<perception>].json``).
+
+    ``executor`` runs the scenes that have no per-scene file yet (default: this process; see
+    :mod:`pegboard.evaluation.executors`); each finished scene is written as soon as it comes back."""
     from rich.progress import Progress
 
     if config_name not in CONFIGS:
@@ -359,19 +364,22 @@ def run_bench(config_name: str, scenes: Sequence[Scene], suite: str, *, cache: S
     pipeline_config(config, perception)  # refuses a perception the configuration is not defined with
     name = results_name(suite, perception)
     scene_dir = work_dir / config_name / name
-    outcomes: list[SceneOutcome] = []
+    done: dict[str, SceneOutcome] = {}
+    for scene in scenes:
+        path = scene_dir / f"{scene.id}.json"
+        if path.exists():
+            done[scene.id] = SceneOutcome(**json.loads(path.read_text(encoding="utf-8")))
+    todo = [s for s in scenes if s.id not in done]
+    job = SceneJob(config_name, cache.root, perception)
     with Progress(disable=not progress) as bar:
-        task = bar.add_task(f"{config_name} on {suite}", total=len(scenes))
-        for scene in scenes:
-            path = scene_dir / f"{scene.id}.json"
-            if path.exists():
-                outcome = SceneOutcome(**json.loads(path.read_text(encoding="utf-8")))
-            else:
-                outcome = run_scene(config, scene, cache, perception)
-                if outcome.skipped is None:
-                    atomic_write_text(path, json.dumps(outcome.__dict__, indent=1) + "\n")
-            outcomes.append(outcome)
+        task = bar.add_task(f"{config_name} on {suite}", total=len(scenes), completed=len(done))
+        for scene, result in (executor or LocalExecutor()).map(job, todo):
+            outcome = SceneOutcome(**result)
+            if outcome.skipped is None:
+                atomic_write_text(scene_dir / f"{scene.id}.json", json.dumps(outcome.__dict__, indent=1) + "\n")
+            done[scene.id] = outcome
             bar.advance(task)
+    outcomes = [done[s.id] for s in scenes]
     summary = summarise(config, suite, outcomes)
     summary["perception"] = config.perception or perception
     from pegboard.provenance import manifest
