@@ -142,3 +142,16 @@ def test_a2_gives_stage_d_all_six_actions_and_bypasses_jstrans() -> None:
     assert config.decompose.backend == c0.decompose.backend == "llm"
     assert config.decompose.options["actions"] == "all" and config.augment.backend == "identity"
     assert config.perception == c0.perception and config.topo == c0.topo  # C0's upstream P cache is reused
+
+
+def test_markdown_shows_table3_beside_the_papers_a2_row() -> None:
+    from pegboard.evaluation.bench import PAPER_TABLE3, TABLE3_KEYS, markdown
+
+    t3 = dict.fromkeys(TABLE3_KEYS, 1.5)
+    summary = {"config": "A2", "suite": "bench100", "scenes": 1, "description": "d", "table2": None,
+               "table3": t3, "paper_table3": PAPER_TABLE3["A2"]}
+    lines = markdown(summary).splitlines()
+    measured = next(line for line in lines if line.startswith("| measured | 1.5"))
+    paper = next(line for line in lines if line.startswith("| paper A2 |"))
+    assert measured.count("|") == paper.count("|") == len(TABLE3_KEYS) + 2
+    assert "| 37.26 | 99.37 | 1.16 |" in paper

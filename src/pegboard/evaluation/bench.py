@@ -41,6 +41,15 @@ PAPER_TABLE2: dict[str, tuple[float, float, float, float, float]] = {
     "C4": (65.00, 2.13, 20.89, 84.42, 0.00),
 }
 """The paper's Table II rows."""
+PAPER_TABLE3: dict[str, dict[str, float]] = {
+    # The paper's A2 table (A0 beside A2): first-try %, recovery %, extra attempts; its other rows (under-prune
+    # rate, prune gap, redundant rate) are defined differently from our pruning metrics and are not compared.
+    "C0": {"first_try_success_rate": 91.18, "recovery_rate": 100.00, "avg_extra_attempts": 0.18},
+    "A2": {"first_try_success_rate": 37.26, "recovery_rate": 99.37, "avg_extra_attempts": 1.16},
+}
+"""The paper's Table III-style numbers for the configurations that have them."""
+TABLE3_KEYS = ("pairs_succeeded", "pairs_executable_after_s", "first_try_success_rate", "recovery_rate",
+               "avg_extra_attempts", "optimal_prune_rate", "avg_over_pruned_steps", "avg_under_pruned_steps")
 TABLE2_KEYS = ("success_rate_global", "avg_unmet", "avg_out_steps", "success_rate_independent",
                "success_rate_dependent")
 
@@ -320,6 +329,8 @@ def summarise(config: BenchConfig, suite: str, outcomes: Sequence[SceneOutcome])
         summary["table3"] = table3(pairs) if pairs else None
     if config.paper is not None:
         summary["paper_table2"] = dict(zip(TABLE2_KEYS, PAPER_TABLE2[config.paper], strict=True))
+    if config.name in PAPER_TABLE3:
+        summary["paper_table3"] = PAPER_TABLE3[config.name]
     return {k: _finite(v) for k, v in summary.items()}
 
 
@@ -334,6 +345,15 @@ def markdown(summary: dict[str, Any]) -> str:
     if "paper_table2" in summary:
         p = summary["paper_table2"]
         lines.append(f"| paper {summary['config'].split('-')[0]} | {' | '.join(str(p[k]) for k in TABLE2_KEYS)} |")
+    if summary.get("table3"):
+        t3 = summary["table3"]
+        lines += ["", "| Table III | " + " | ".join(k.replace("_", " ") for k in TABLE3_KEYS) + " |",
+                  "|---" * (len(TABLE3_KEYS) + 1) + "|",
+                  "| measured | " + " | ".join(str(t3.get(k)) for k in TABLE3_KEYS) + " |"]
+        if "paper_table3" in summary:
+            p3 = summary["paper_table3"]
+            lines.append(f"| paper {summary['config']} | " + " | ".join(str(p3.get(k, "-")) for k in TABLE3_KEYS)
+                         + " |")
     if summary.get("skipped"):
         lines += ["", f"{len(summary['skipped'])} scene(s) skipped (not in the LLM response cache)."]
     return "\n".join(lines) + "\n"
