@@ -792,6 +792,10 @@ def execute(
         "--observation", help="Observation JSON the plan was made from (default: the oracle observation).")] = None,
     repair: Annotated[bool, typer.Option("--repair/--no-repair",
                                          help="Compile the explicit, counted repair node (off by default).")] = False,
+    insertion: Annotated[str, typer.Option(help="After capture: spiral (compliant push) or hybrid (the insertion "
+                                                "policy takes over).")] = "spiral",
+    policy_dir: Annotated[Path | None, typer.Option(help="With --insertion hybrid: the policy directory "
+                                                         "(default: the shipped policy).")] = None,
 ) -> None:
     """Execute a global plan as a behaviour tree of force-aware skills in the simulated UR3 cell.
 
@@ -810,7 +814,8 @@ def execute(
         tmp_video = stack.enter_context(atomic_output(video, inputs=inputs, keep_suffix=True)) if video else None
         tmp_trace = stack.enter_context(atomic_output(trace, inputs=inputs)) if trace else None
         result = run_execute(scene_file, plan_file, video=tmp_video, trace=tmp_trace, seed=seed,
-                             observation_file=observation, repair=repair)
+                             observation_file=observation, repair=repair, insertion=insertion,
+                             policy_dir=policy_dir)
     raise typer.Exit(0 if result.success else EXIT_NOT_EXECUTABLE)
 
 

@@ -17,7 +17,8 @@ from rich.table import Table
 
 from pegboard.execution.bt import render_dot, render_text
 from pegboard.execution.cell import CELL_CAMERA, Cell
-from pegboard.execution.executor import ExecuteOptions, execute_plan, tree_for
+from pegboard.execution.executor import ExecuteOptions, execute_plan, insertion_actor, tree_for
+from pegboard.execution.skills.insert import InsertionMode
 from pegboard.io import InputError, load_model, write_model
 from pegboard.model import GlobalPlan, Observation, Scene
 from pegboard.model.trace import ExecutionTrace
@@ -92,7 +93,8 @@ def load_observation(observation_file: Path | None, scene: Scene) -> Observation
 
 
 def run_execute(scene_file: Path, plan_file: Path, *, observation_file: Path | None = None, seed: int = 0,
-                video: Path | None = None, trace: Path | None = None, repair: bool = False) -> ExecutionTrace:
+                video: Path | None = None, trace: Path | None = None, repair: bool = False,
+                insertion: str = "spiral", policy_dir: Path | None = None) -> ExecutionTrace:
     """Load, execute and (optionally) write the trace and video. Returns the trace.
 
     The robot side gets the Observation (``observation_file``, default: the oracle observation of the scene)
@@ -101,10 +103,14 @@ def run_execute(scene_file: Path, plan_file: Path, *, observation_file: Path | N
     scene = load_model(scene_file, Scene)
     plan = load_model(plan_file, GlobalPlan)
     observation = load_observation(observation_file, scene)
+    try:
+        options = ExecuteOptions(seed=seed, record_trace=trace is not None, repair=repair,
+                                 insertion=InsertionMode(insertion), policy_dir=policy_dir)
+        actor = insertion_actor(options)
+    except (ValueError, FileNotFoundError) as err:  # an unknown mode, a missing or unusable policy directory
+        raise InputError(f"--insertion {insertion}: {err}") from None
     recorder = VideoRecorder() if video is not None else None
-    result = execute_plan(scene, observation, plan,
-                          ExecuteOptions(seed=seed, record_trace=trace is not None, repair=repair),
-                          frame_hook=recorder)
+    result = execute_plan(scene, observation, plan, options, frame_hook=recorder, actor=actor)
     if trace is not None:
         write_model(trace, result)
     if recorder is not None and video is not None:
@@ -137,13 +143,14 @@ def print_trace(result: ExecutionTrace, console: Console) -> None:
 
 
 def execute(scene_file: Path, plan_file: Path, video: Path | None = None, trace: Path | None = None,
-            seed: int = 0, observation_file: Path | None = None, repair: bool = False) -> ExecutionTrace:
+            seed: int = 0, observation_file: Path | None = None, repair: bool = False,
+            insertion: str = "spiral", policy_dir: Path | None = None) -> ExecutionTrace:
     """Execute PLAN_FILE in the simulated cell built from SCENE_FILE; print the tree, outcomes and verdict.
 
     Returns the trace (typer ignores it; a caller can map ``trace.success`` to the exit status).
     """
     result = run_execute(scene_file, plan_file, observation_file=observation_file, seed=seed, video=video,
-                         trace=trace, repair=repair)
+                         trace=trace, repair=repair, insertion=insertion, policy_dir=policy_dir)
     print_trace(result, Console())
     return result
 

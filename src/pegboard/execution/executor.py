@@ -19,16 +19,19 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import py_trees
 from py_trees.common import Status
 
 from pegboard.execution.bt import MAX_REENTRIES, ExecutionContext, compile_tree, render_text, running_leaves
 from pegboard.execution.cell import Cell, CellBuildError, build_cell
+from pegboard.execution.insertion.policy import InsertionActor
 from pegboard.execution.interface import RobotInterface
 from pegboard.execution.oracle import SimOracle
 from pegboard.execution.runtime import TICK_S, CellRuntime, SimulationError
 from pegboard.execution.skills import Belief, Skills
+from pegboard.execution.skills.insert import InsertionMode
 from pegboard.execution.vision import WristCamera
 from pegboard.io import InputError
 from pegboard.model import Category, GlobalPlan, Observation, Scene
@@ -58,6 +61,10 @@ class ExecuteOptions:
     repair: bool = False
     """Compile the explicit repair node (missing localize/pick/align steps inserted and counted). Off: a step
     whose preconditions fail on the believed state fails."""
+    insertion: InsertionMode = InsertionMode.SPIRAL
+    """What inserts once the opening is captured: the compliant push, or the shipped insertion policy."""
+    policy_dir: Path | None = None
+    """With hybrid insertion: the policy directory (default: the shipped policy)."""
 
 
 FrameHook = Callable[[Cell, float], None]
@@ -108,9 +115,22 @@ def believed_held(observation: Observation) -> str | None:
     return None
 
 
+def insertion_actor(options: ExecuteOptions) -> InsertionActor | None:
+    """The actor hybrid insertion hands over to (the policy at ``options.policy_dir``, default the shipped
+    one); None for spiral-only."""
+    if InsertionMode(options.insertion) is InsertionMode.SPIRAL:
+        return None
+    from pegboard.execution.insertion.policy import InsertionPolicy
+
+    return InsertionPolicy.load(options.policy_dir)
+
+
 def execute_plan(scene: Scene, observation: Observation, plan: GlobalPlan,
-                 options: ExecuteOptions = ExecuteOptions(), frame_hook: FrameHook | None = None) -> ExecutionTrace:
-    """Execute ``plan`` (made from ``observation``) in a cell built from ``scene``; see the module docstring."""
+                 options: ExecuteOptions = ExecuteOptions(), frame_hook: FrameHook | None = None,
+                 actor: InsertionActor | None = None) -> ExecutionTrace:
+    """Execute ``plan`` (made from ``observation``) in a cell built from ``scene``; see the module docstring.
+
+    ``actor`` overrides the insertion actor ``options`` name (benchmarks compare actors on one cell)."""
     if observation.scene_id != scene.id:
         raise InputError(f"observation is of scene {observation.scene_id!r}, not {scene.id!r}")
     validate_plan(observation, plan)
@@ -122,7 +142,8 @@ def execute_plan(scene: Scene, observation: Observation, plan: GlobalPlan,
         runtime.safety_force_n = options.safety_force_n
     camera = WristCamera(cell)
     robot = RobotInterface.for_cell(runtime, camera, observation, plan)
-    skills = Skills(robot, Belief.from_observation(observation, believed_held(observation)))
+    skills = Skills(robot, Belief.from_observation(observation, believed_held(observation)),
+                    insertion_actor=actor if actor is not None else insertion_actor(options))
     ctx = ExecutionContext.from_observation(observation, skills, repair=options.repair)
     reentries = MAX_REENTRIES if options.max_reentries is None else options.max_reentries
     root = compile_tree(plan, ctx, reentries)

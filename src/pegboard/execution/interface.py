@@ -213,6 +213,10 @@ class RobotInterface:
         """TCP yaw (rad) in the table plane, by forward kinematics."""
         return self._cell.tcp_yaw()
 
+    def tcp_rot(self) -> np.ndarray:
+        """TCP orientation (3x3 rotation matrix, table frame), by forward kinematics."""
+        return self._cell.tcp_rot()
+
     # ------------------------------------------------------------------ gripper registers and commands
     def finger_opening_m(self) -> float:
         """Finger position register: distance between the pads' inner faces."""
@@ -276,6 +280,12 @@ class RobotInterface:
     def set_target(self, pos: np.ndarray, yaw: float) -> None:
         """Set the impedance controller's pose target directly."""
         self._runtime.controller.set_target(pos, yaw)
+
+    def set_target_pose(self, pos: np.ndarray, quat_wxyz: np.ndarray) -> None:
+        """Set the controller's full pose target: position and orientation (unit quaternion w, x, y, z), for
+        motions that tilt the tool (the insertion policy)."""
+        self._runtime.controller.target_pos = np.asarray(pos, dtype=float).copy()
+        self._runtime.controller.target_quat = np.asarray(quat_wxyz, dtype=float).copy()
 
     def set_target_pos(self, pos: np.ndarray) -> None:
         """Set only the controller's position target (yaw unchanged)."""

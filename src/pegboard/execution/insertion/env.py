@@ -302,6 +302,18 @@ def insertion_scene(shape: PairShape, size: SizeClass, clearance_mm: float
     return scene, catalogue
 
 
+def tilt_in_grasp(cell: Cell, part_id: str, tilt_deg: float) -> None:
+    """Turn the held part ``part_id`` by ``tilt_deg`` about the fingers' closing axis (tool Y) through its
+    bottom centre: a disturbance of the simulated world (episode set-up, benchmarks), never a robot action."""
+    male = cell.parts[part_id]
+    adr = male.qpos_adr
+    assert adr is not None
+    axis = cell.tcp_rot()[:, 1]
+    cur = rotation_from_wxyz(cell.data.qpos[adr + 3:adr + 7])
+    cell.data.qpos[adr + 3:adr + 7] = quat_wxyz(Rotation.from_rotvec(axis * math.radians(tilt_deg)) * cur)
+    mujoco.mj_forward(cell.model, cell.data)
+
+
 def _insertion_yaw_rad(cell: Cell) -> float:
     """TCP yaw that brings the held male's cross-section onto the female's (the grasp turns it 90 degrees)."""
     male = cell.parts[MALE_ID]
@@ -473,7 +485,7 @@ class PegInsertEnv(gym.Env[np.ndarray, np.ndarray]):
         m.geom_friction[fx.contact_geoms, 0] = case.friction
         mujoco.mj_forward(m, d)
         if case.tilt_deg:
-            self._tilt_in_grasp(cell, case.tilt_deg)
+            tilt_in_grasp(cell, MALE_ID, case.tilt_deg)
         rt = CellRuntime(cell, seed=noise_seed, safety_force_n=self.safety_force_n,
                          safety_torque_nm=self.safety_torque_nm)
         rt.controller.target_pos = fx.hand_off_pos.copy()
@@ -581,13 +593,3 @@ class PegInsertEnv(gym.Env[np.ndarray, np.ndarray]):
             "tilt_deg": float(cell.part_tilt_deg(MALE_ID)),
         }
 
-    @staticmethod
-    def _tilt_in_grasp(cell: Cell, tilt_deg: float) -> None:
-        """Turn the held male by ``tilt_deg`` about the fingers' closing axis (tool Y) through its bottom centre."""
-        male = cell.parts[MALE_ID]
-        adr = male.qpos_adr
-        assert adr is not None
-        axis = cell.tcp_rot()[:, 1]
-        cur = rotation_from_wxyz(cell.data.qpos[adr + 3:adr + 7])
-        cell.data.qpos[adr + 3:adr + 7] = quat_wxyz(Rotation.from_rotvec(axis * math.radians(tilt_deg)) * cur)
-        mujoco.mj_forward(cell.model, cell.data)

@@ -19,6 +19,7 @@ from enum import Enum
 import numpy as np
 
 from pegboard.execution.cell import SAFE_Z_M
+from pegboard.execution.insertion.policy import InsertionActor
 from pegboard.execution.interface import PerceivedPart, RobotInterface
 from pegboard.execution.robot import FINGER_HALF_STROKE_M
 from pegboard.model import ActionName, Category, Observation, PlanStep
@@ -127,6 +128,8 @@ class Skills:
 
     robot: RobotInterface
     belief: Belief
+    insertion_actor: InsertionActor | None = None
+    """The insertion policy insert hands over to at capture (hybrid insertion); None: spiral-only."""
 
     # ------------------------------------------------------------------ perceived geometry
     def part(self, part_id: str) -> PerceivedPart:

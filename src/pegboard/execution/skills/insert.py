@@ -5,6 +5,13 @@ Success is judged on what the robot senses: the TCP depth the push reached below
 must end pressing on the seat (F/T), and after the let-go the gripper must report gOBJ cleared with the
 fingers at the commanded opening. A push that stalls short of the seat is a false capture (a male tipped
 into the edge of the opening): back out and resume the spiral where it stopped.
+
+Two insertion modes (:class:`InsertionMode`): ``spiral`` pushes compliantly once the opening is captured;
+``hybrid`` (the paper's V-B) hands control to an insertion policy at capture instead (the ``Skills``'
+``insertion_actor``), which acts on the 12-D fusion of each decision's F/T samples and moves the commanded
+pose with the same action mapping the policy was trained with (:mod:`pegboard.execution.insertion.spaces`)
+until the sensed depth reaches the seat. The F/T hard interrupt stays armed: an overload stops the policy
+within the sample that tripped it, like any other motion.
 """
 
 from __future__ import annotations
@@ -15,9 +22,12 @@ from collections.abc import Generator
 from enum import Enum
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from pegboard.execution.cell import SAFE_Z_M
 from pegboard.execution.control import COMPLIANT_STIFFNESS, FREE_STIFFNESS
+from pegboard.execution.insertion.policy import InsertionActor
+from pegboard.execution.insertion.spaces import INSERTION_STIFFNESS, ActionMapping, ToolTarget, fuse_wrenches
 from pegboard.execution.interface import PerceivedPart
 from pegboard.execution.skills.base import (
     BelievedPose,
@@ -61,6 +71,23 @@ PUSH_TIMEOUT_S = 4.0
 SPIRAL_STIFFNESS = (3000.0, 3000.0, 300.0, 60.0, 60.0, 60.0)
 INSERT_TIMEOUT_S = SPIRAL_MAX_DURATION_S + 45.0
 """Simulated-time budget of one attempt: a full 10 mm spiral plus approach, push and retreat."""
+
+
+POLICY_SAMPLES_PER_STEP = 10
+"""F/T samples (10 ms each) per policy decision: the environment's ``samples_per_step`` (a test checks)."""
+POLICY_MAX_STEPS = 100
+"""Decisions the policy gets before the attempt is judged: the environment's episode budget."""
+POLICY_SEAT_TOLERANCE_M = 0.001
+"""The policy stops once the sensed depth is within this of the seat (the reward's seat tolerance)."""
+
+
+class InsertionMode(str, Enum):
+    """What moves the male once the opening is captured."""
+
+    SPIRAL = "spiral"
+    """A compliant push (hand-written)."""
+    HYBRID = "hybrid"
+    """The insertion policy, spiral search only until capture."""
 
 
 class InsertFailure(str, Enum):
@@ -180,9 +207,11 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
     depth_in = rim_z - contact_z
     detail: dict[str, float] = {"contact_depth_mm": depth_in * 1000}
     need = SEATED_FRACTION * full_depth
+    actor = sk.insertion_actor
     if depth_in >= CAPTURE_DROP_M:
-        # Went straight in: push to full depth.
-        reached = yield from _push(sk, bottom_target)
+        # Went straight in: push (or hand to the policy) to full depth.
+        reached = yield from (_push(sk, bottom_target) if actor is None
+                              else _policy_insert(sk, actor, rim_z, full_depth))
         if robot.overload:
             return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
     else:
@@ -201,7 +230,8 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
                 yield from sk.move((here[0], here[1], top + 0.03 + m.geometry.grasp_height_m), yaw)
                 return failure(InsertFailure.SPIRAL_EXHAUSTED, "insert: spiral search found no opening within 10 mm",
                                **detail)
-            reached = yield from _push(sk, bottom_target)
+            reached = yield from (_push(sk, bottom_target) if actor is None
+                                  else _policy_insert(sk, actor, rim_z, full_depth))
             if robot.overload:
                 return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
             if rim_z - reached >= need:
@@ -238,6 +268,39 @@ def _push(sk: Skills, bottom_target: float) -> Generator[None, None, float]:
         if abs(z - last) > 0.0002:
             last, stall_since = z, robot.time
         elif robot.time - stall_since > 0.3:
+            break
+    return float(robot.tcp_pos()[2])
+
+
+def _policy_insert(sk: Skills, actor: InsertionActor, rim_z: float, full_depth: float
+                   ) -> Generator[None, None, float]:
+    """The policy from the captured pose until the sensed depth is within :data:`POLICY_SEAT_TOLERANCE_M` of the
+    seat while pressing on it, an overload, or :data:`POLICY_MAX_STEPS` decisions; returns the TCP height reached.
+
+    Exactly the environment's decision loop: the action's increment is spread over the decision's F/T samples,
+    each applied to the commanded pose against the measured one (forward kinematics), and the observation is
+    the fusion of the samples the decision saw."""
+    robot = sk.robot
+    robot.stop_motion()
+    robot.clear_feedforward()
+    robot.set_stiffness(INSERTION_STIFFNESS)
+    target = ToolTarget(robot.tcp_pos(), Rotation.from_matrix(robot.tcp_rot()))
+    mapping = ActionMapping()
+    obs = fuse_wrenches([robot.ft()])
+    seat_z = rim_z - full_depth + POLICY_SEAT_TOLERANCE_M
+    for decision in range(POLICY_MAX_STEPS):
+        inc = mapping.increment(actor.act(obs)).scaled(1.0 / POLICY_SAMPLES_PER_STEP)
+        samples = []
+        for _ in range(POLICY_SAMPLES_PER_STEP):
+            target.apply(inc, robot.tcp_pos(), Rotation.from_matrix(robot.tcp_rot()))
+            robot.set_target_pose(target.pos, target.quat)
+            yield
+            samples.append(robot.ft())
+            if robot.overload:
+                return float(robot.tcp_pos()[2])
+        obs = fuse_wrenches(samples)
+        if float(robot.tcp_pos()[2]) <= seat_z and robot.ft().force[2] >= SEATED_PUSH_FORCE_N:
+            logger.info("insert: the policy seated the male after %d decisions", decision + 1)
             break
     return float(robot.tcp_pos()[2])
 

@@ -1,0 +1,55 @@
+"""``benchmarks/bench_insertion.py``: one real spiral-only case, and the summary's comparison of modes."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from functools import cache
+from pathlib import Path
+from types import ModuleType
+
+BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_insertion.py"
+
+
+@cache
+def bench() -> ModuleType:
+    """The benchmark script as a module."""
+    spec = importlib.util.spec_from_file_location("bench_insertion", BENCH)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _row(case: str, mode: str, ok: bool, clearance: float = 0.5, error: float = 2.0) -> dict[str, object]:
+    return {"case": case, "mode": mode, "success": ok, "clearance_mm": clearance, "xy_error_mm": error,
+            "time_s": 10.0, "peak_force_n": 20.0 if mode == "spiral" else 12.0, "mean_contact_force_n": 5.0}
+
+
+def test_summary_names_the_cases_one_mode_loses() -> None:
+    rows = [_row("a", "spiral", True), _row("a", "hybrid", False), _row("b", "spiral", False, error=6.0),
+            _row("b", "hybrid", True, error=6.0), _row("c", "spiral", True, 2.0), _row("c", "hybrid", True, 2.0)]
+    s = bench().summarise(rows, ["spiral", "hybrid"])
+    assert s["hybrid_fails_where_spiral_passes"] == ["a"] and s["hybrid_passes_where_spiral_fails"] == ["b"]
+    assert s["spiral"]["success_pct_0p5mm_error_le_5mm"] == 100.0
+    assert s["hybrid"]["success_pct_0p5mm_error_6_8mm"] == 100.0
+    assert s["hybrid"]["mean_peak_force_n"] < s["spiral"]["mean_peak_force_n"]
+
+
+def test_an_aligned_case_seats_and_the_run_resumes(tmp_path: Path) -> None:
+    out = tmp_path / "grid.json"
+    args = ["--clearances", "2", "--errors", "0", "--tilts", "0", "--shapes", "circle", "--spiral-only",
+            "--out", str(out)]
+    assert bench().main(args) == 0
+    doc = json.loads(out.read_text())
+    (row,) = doc["rows"]
+    assert row["success"] and row["true_seated"] and row["peak_force_n"] > 0 and row["mode"] == "spiral"
+    assert bench().main(args) == 0  # resumed from the .jsonl: the case is not run again
+    assert len(out.with_suffix(".jsonl").read_text().splitlines()) == 1
+
+
+def test_a_missing_policy_is_a_clear_error(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    assert bench().main(["--policy-dir", str(tmp_path), "--limit", "1", "--out", str(tmp_path / "g.json")]) == 2
+    assert "no insertion policy here" in capsys.readouterr().err

@@ -1,0 +1,115 @@
+"""Hybrid insertion: spiral search until capture, then an insertion actor, with the F/T hard interrupt armed."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pytest
+
+from pegboard.execution.cell import build_cell
+from pegboard.execution.executor import ExecuteOptions, believed_held, insertion_actor
+from pegboard.execution.insertion.policy import PushStraightDown
+from pegboard.execution.insertion.reward import RewardWeights
+from pegboard.execution.interface import RobotInterface
+from pegboard.execution.oracle import SEATED_FRACTION, SimOracle
+from pegboard.execution.runtime import CellRuntime, drive
+from pegboard.execution.skills import Belief, Skills
+from pegboard.execution.skills.insert import (
+    POLICY_MAX_STEPS,
+    POLICY_SAMPLES_PER_STEP,
+    POLICY_SEAT_TOLERANCE_M,
+    InsertionMode,
+)
+from pegboard.execution.vision import WristCamera
+from pegboard.model import Scene
+from pegboard.perception import oracle_observation
+
+if TYPE_CHECKING:
+    from conftest import SceneFactory
+
+
+@dataclass
+class RecordingActor:
+    """A test actor: a fixed action, and every observation it was shown."""
+
+    action: np.ndarray
+    name: str = "recording"
+    seen: list[np.ndarray] = field(default_factory=list)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        self.seen.append(np.asarray(obs).copy())
+        return self.action
+
+
+def _held_peg(scene: Scene, actor: RecordingActor | PushStraightDown) -> tuple[Skills, CellRuntime, SimOracle]:
+    cell = build_cell(scene)
+    rt = CellRuntime(cell)
+    drive(rt, rt.wait(0.3))
+    obs = oracle_observation(scene)
+    robot = RobotInterface.for_cell(rt, WristCamera(cell), obs)
+    sk = Skills(robot, Belief.from_observation(obs, believed_held(obs)), insertion_actor=actor)
+    for gen in (sk.localize("hole_1"), sk.localize("peg_1"), sk.pick("peg_1")):
+        result = drive(rt, gen, timeout_s=60)
+        assert result.ok, result.cause
+    return sk, rt, SimOracle(scene, cell)
+
+
+def test_the_skill_decides_at_the_environments_rate_and_budget() -> None:
+    from pegboard.execution.insertion.env import DEFAULT_MAX_STEPS, DEFAULT_SAMPLES_PER_STEP
+
+    assert POLICY_SAMPLES_PER_STEP == DEFAULT_SAMPLES_PER_STEP and POLICY_MAX_STEPS == DEFAULT_MAX_STEPS
+    assert POLICY_SEAT_TOLERANCE_M * 1000 == RewardWeights().seat_tolerance_mm
+
+
+def test_hybrid_hands_over_after_a_spiral_capture_and_seats(scenes: SceneFactory) -> None:
+    actor = RecordingActor(np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]))
+    sk, rt, oracle = _held_peg(scenes.peg(), actor)
+    sk.belief.localized["hole_1"].x_m += 0.003  # a 3 mm localization error: the spiral must capture first
+    result = drive(rt, sk.insert("peg_1", "hole_1"), timeout_s=80)
+    assert result.ok, result.cause
+    assert result.detail["spiral_radius_mm"] > 2.0
+    assert oracle.insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
+    # The actor decided from F/T alone: 12-D windows, and far fewer decisions than its budget.
+    assert 1 <= len(actor.seen) < POLICY_MAX_STEPS and all(o.shape == (12,) for o in actor.seen)
+
+
+def test_an_overload_interrupts_the_actor(scenes: SceneFactory) -> None:
+    # A force breach while the actor is in control (injected by lowering the threshold under the contact force
+    # at its first decision): the hard interrupt must stop the motion and the actor must not be asked again.
+    actor = RecordingActor(np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]))
+    sk, rt, _ = _held_peg(scenes.peg(), actor)
+    first_act = actor.act
+
+    def breach(obs: np.ndarray) -> np.ndarray:
+        if not actor.seen:
+            rt.safety_force_n = 0.2
+        return first_act(obs)
+
+    actor.act = breach  # type: ignore[method-assign]
+    result = drive(rt, sk.insert("peg_1", "hole_1"), timeout_s=80)
+    assert not result.ok and rt.overload is not None and result.code == "overload", result
+    assert len(actor.seen) == 1
+
+
+def test_spiral_mode_needs_no_actor_and_hybrid_loads_the_policy_directory(tmp_path: Path) -> None:
+    assert insertion_actor(ExecuteOptions()) is None
+    with pytest.raises(FileNotFoundError, match="train insertion"):
+        insertion_actor(ExecuteOptions(insertion=InsertionMode.HYBRID, policy_dir=tmp_path))
+
+
+def test_execute_refuses_an_unknown_mode_and_a_missing_policy(tmp_path: Path, run_cli, scenes) -> None:  # type: ignore[no-untyped-def]
+    from pegboard.io import write_model
+    from pegboard.world import global_plan
+
+    scene = scenes.peg()
+    scene_file, plan_file = tmp_path / "scene.json", tmp_path / "plan.json"
+    write_model(scene_file, scene)
+    write_model(plan_file, global_plan(scene))
+    code, output = run_cli(["execute", str(scene_file), str(plan_file), "--insertion", "wiggle"])
+    assert code == 2 and "'wiggle' is not a valid InsertionMode" in output, output
+    code, output = run_cli(["execute", str(scene_file), str(plan_file), "--insertion", "hybrid",
+                            "--policy-dir", str(tmp_path / "none")])
+    assert code == 2 and "no insertion policy here" in output and output.count("\n") <= 3, output
