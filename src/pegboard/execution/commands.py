@@ -18,6 +18,7 @@ from rich.table import Table
 from pegboard.execution.bt import render_dot, render_text
 from pegboard.execution.cell import CELL_CAMERA, Cell
 from pegboard.execution.executor import ExecuteOptions, execute_plan, insertion_actor, tree_for
+from pegboard.execution.gl import new_renderer
 from pegboard.execution.skills.insert import InsertionMode
 from pegboard.io import InputError, load_model, write_model
 from pegboard.model import GlobalPlan, Observation, Scene
@@ -47,7 +48,7 @@ class VideoRecorder:
         import mujoco
 
         if self._renderer is None or self._cell is not cell:
-            self._renderer = mujoco.Renderer(cell.model, VIDEO_H, VIDEO_W)
+            self._renderer = new_renderer(cell.model, VIDEO_H, VIDEO_W)
             self._cell = cell
         r = self._renderer
         assert isinstance(r, mujoco.Renderer)

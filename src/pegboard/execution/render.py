@@ -39,6 +39,7 @@ from pegboard.execution.cell import (
 )
 from pegboard.execution.cell import OBSERVATION_HEIGHT_PX as HEIGHT_PX
 from pegboard.execution.cell import OBSERVATION_WIDTH_PX as WIDTH_PX
+from pegboard.execution.gl import new_renderer
 from pegboard.model import PartKind, Scene
 from pegboard.model.frame import CameraModel, RGBDFrame
 
@@ -172,7 +173,7 @@ class ObservationRenderer:
         cell = build_cell(scene, check_reach=False)
         self._apply(cell, look)
         mujoco.mj_forward(cell.model, cell.data)
-        renderer = mujoco.Renderer(cell.model, HEIGHT_PX, WIDTH_PX)
+        renderer = new_renderer(cell.model, HEIGHT_PX, WIDTH_PX)
         try:
             cam = int(cell.model.camera(OBSERVATION_CAMERA).id)
             rgb = _render_rgb(renderer, cell, cam)

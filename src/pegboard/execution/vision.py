@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 
 from pegboard.execution.cell import Cell, wrist_camera_id
+from pegboard.execution.gl import new_renderer
 from pegboard.model import Shape
 from pegboard.world.state import SYMMETRY_DEG
 
@@ -44,7 +45,7 @@ class WristCamera:
         self.cell = cell
         self.width = width
         self.height = height
-        self._renderer = mujoco.Renderer(cell.model, height, width)
+        self._renderer = new_renderer(cell.model, height, width)
         self._cam = wrist_camera_id(cell)
 
     def close(self) -> None:
