@@ -923,6 +923,69 @@ def train_jstrans(
     out.print_json(json.dumps({k: v for k, v in metrics.items() if k != "paper_s0"}))
 
 
+_INSERTION_FILES = frozenset({"policy.zip", "policy.json", "metrics.json", "eval_episodes.json",
+                              "learning_curve.png"})
+"""What ``train insertion`` writes; a directory holding anything else is not replaced."""
+
+
+@train_app.command("insertion")
+def train_insertion(
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Where to write (default: the shipped policy).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Training seed.", **SeedOption)] = 0,
+    steps: Annotated[int | None, typer.Option(help="Environment steps (default: the shipped run's).", min=1)] = None,
+    envs: Annotated[int, typer.Option(help="Environments, one worker process each.", min=1, max=64)] = 2,
+    run_dir: Annotated[Path | None, typer.Option(help="Checkpoints to resume from (default: user cache).")] = None,
+    wall_cap: Annotated[float | None, typer.Option(
+        help="Stop after this many seconds of training in this call (checkpointed; call again to resume).",
+        min=0)] = None,
+    fresh: Annotated[bool, typer.Option("--fresh", help="Ignore an existing checkpoint and start over.")] = False,
+) -> None:
+    """Train the fine-insertion policy with PPO on pegboard/PegInsert-v0 (curriculum over clearance, XY error and
+    tilt) and evaluate it against pushing straight down on a held-out grid; reproduces the shipped policy.
+
+    Ctrl-C or --wall-cap stops at a rollout boundary with a checkpoint; the same command resumes. The output
+    directory (policy.zip, policy.json, metrics.json, eval_episodes.json, learning_curve.png) is replaced whole,
+    and only when the run has finished.
+    """
+    from pegboard.execution.insertion.policy import shipped_policy_dir
+    from pegboard.execution.insertion.training import DEFAULT_TOTAL_STEPS
+    from pegboard.execution.insertion.training import train_insertion as run_training
+
+    target = out_dir or shipped_policy_dir()
+    if os.path.isdir(target):
+        foreign = sorted({e.name for e in os.scandir(target)} - _INSERTION_FILES)
+        if foreign:
+            raise OutputError(f"--out {target}: holds files that are not an insertion policy "
+                              f"({', '.join(foreign[:3])}); refusing to replace it")
+    runs = _check_dir(run_dir or user_cache_dir() / "insertion" / f"run-seed{seed}", "--run-dir")
+    total = steps or DEFAULT_TOTAL_STEPS
+    stopped: dict[str, Any] = {}
+    try:
+        with atomic_write_dir(target, replace=True) as tmp:
+            result = run_training(tmp, seed=seed, total_steps=total, n_envs=envs, run_dir=runs,
+                                  resume=not fresh, wall_cap_s=wall_cap)
+            if not result.finished:
+                stopped = {"finished": False, "stopped_by": result.stopped_by, "steps_done": result.steps_done,
+                           "total_steps": total, "stage": result.stage, "run_dir": str(runs)}
+                raise _NotFinished
+    except _NotFinished:
+        out.print_json(json.dumps(stopped))  # nothing replaced; the same command resumes from run_dir
+        return
+    except OutputError as e:
+        raise OutputError(f"--out {e}") from None
+    metrics = result.metrics or {}
+    out.print_json(json.dumps({"finished": True, "out": str(target), "steps_done": result.steps_done,
+                               "train_wall_s": result.train_wall_s,
+                               "eval_seated_pct": {k: metrics.get("eval", {}).get(k, {}).get("seated_pct")
+                                                   for k in ("ppo", "push_down")}}))
+
+
+class _NotFinished(Exception):
+    """Raised inside ``train insertion``'s output directory when a cap stopped the run (nothing is replaced)."""
+
+
 _PERCEPTION_FILES = frozenset({"detector.pt", "detector_metrics.json", "semantic.pt", "semantic_pretrained.pt",
                                "semantic_metrics.json", "size_calibration.json", "training.json",
                                "pegboard_clip_tiny.json"})

@@ -299,3 +299,16 @@ def test_two_subprocess_envs_are_reproducible_and_resume_identically(tmp_path: P
     assert resumed.finished and _same_weights(first.out_dir, resumed.out_dir)
     assert first.metrics is not None and resumed.metrics is not None
     assert _comparable(first.metrics) == _comparable(resumed.metrics)
+
+
+def test_the_policy_starts_from_pushing_straight_down(reference: TrainResult, tmp_path: Path) -> None:
+    # The mean action is initialised at the push-down prior; after a tiny run it is still near it, while SB3's
+    # own initialisation (init_action_mean=None) starts near zero: no push at all.
+    obs = np.zeros((8, OBS_DIM), dtype=np.float32)
+    prior = InsertionPolicy.load(reference.out_dir).act_batch(obs)
+    assert np.all(prior[:, 2] > 0.7) and np.all(np.abs(np.delete(prior, 2, axis=1)) < 0.3)
+    plain = train_insertion(tmp_path / "plain", seed=0, **{**TINY, "total_steps": 32,
+                                                              "ppo": replace(TINY_PPO, init_action_mean=None)})
+    assert np.all(np.abs(InsertionPolicy.load(plain.out_dir).act_batch(obs)[:, 2]) < 0.3)
+    with pytest.raises(ValueError, match="init_action_mean"):
+        PPOConfig(init_action_mean=(0.0, 1.0))

@@ -72,6 +72,7 @@ from pegboard.execution.insertion.env import (
 from pegboard.execution.insertion.policy import (
     POLICY_CONFIG_FILE,
     POLICY_FILE,
+    PUSH_DOWN_ACTION,
     InsertionActor,
     InsertionPolicy,
     PushStraightDown,
@@ -87,6 +88,9 @@ logger = logging.getLogger(__name__)
 DEFAULT_EPISODE_STEPS = 50
 """Decision budget of a training and evaluation episode: 5 s of simulated time at 10 decisions per second
 (an aligned male seats in 12-16 steps; 8 mm of lateral search at 1 mm per step still fits)."""
+DEFAULT_TOTAL_STEPS = 122_880
+"""Steps of the shipped policy's run (``pegboard train insertion``'s default): 120 rollouts of 512 steps on 2
+environments, about as far as one session's spare wall time on 2 cores goes (see the policy's metrics.json)."""
 CHECKPOINT_EVERY_STEPS = 10_240
 """Environment steps between checkpoints (ten rollouts at the default 2 x 512)."""
 CURVE_WINDOW_EPISODES = 50
@@ -125,15 +129,23 @@ class PPOConfig:
     net_arch_pi: tuple[int, ...] = (64, 64)
     net_arch_vf: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
-    log_std_init: float = -0.5
-    """Initial action noise std exp(-0.5) = 0.61: random 1-degree tilts at std 1 knock a 0.5 mm-clearance male
-    off the opening before the policy has learnt anything."""
+    log_std_init: float = -1.0
+    """Initial action noise std exp(-1) = 0.37: random 1-degree tilts at std 1 knock a 0.5 mm-clearance male
+    off the opening before the policy has learnt anything, and with the push-down prior below a smaller noise
+    starts the run near the prior's success rate (std 0.61 was tried first: 40 % seated in the first stage
+    after 10k steps, where pushing straight down seats nearly all)."""
+    init_action_mean: tuple[float, ...] | None = tuple(float(v) for v in PUSH_DOWN_ACTION)
+    """The policy's initial mean action (the bias of SB3's ``action_net``; its weights start near zero, gain
+    0.01): pushing straight down, so PPO learns corrections to a controller that already seats aligned males
+    rather than discovering from noise that going down is the task (None: SB3's zero mean)."""
     clip_obs: float = 10.0
     clip_reward: float = 10.0
 
     def __post_init__(self) -> None:
         if min(self.n_steps, self.batch_size, self.n_epochs) < 1:
             raise ValueError("PPO config: n_steps, batch_size and n_epochs must be positive")
+        if self.init_action_mean is not None and len(self.init_action_mean) != len(PUSH_DOWN_ACTION):
+            raise ValueError(f"PPO config: init_action_mean needs {len(PUSH_DOWN_ACTION)} values")
         if self.activation not in ("tanh", "relu"):
             raise ValueError(f"PPO config: activation must be tanh or relu, got {self.activation!r}")
 
@@ -898,6 +910,9 @@ def train_insertion(out_dir: Path, *, seed: int = 0, total_steps: int, n_envs: i
                         max_grad_norm=ppo.max_grad_norm, seed=seed, device="cpu", verbose=0,
                         policy_kwargs={"net_arch": {"pi": list(ppo.net_arch_pi), "vf": list(ppo.net_arch_vf)},
                                        "activation_fn": activation, "log_std_init": ppo.log_std_init})
+            if ppo.init_action_mean is not None:
+                with torch.no_grad():  # before a checkpoint's weights, which replace it on a resume
+                    model.policy.action_net.bias.copy_(torch.as_tensor(ppo.init_action_mean, dtype=torch.float32))
             episodes: list[list[Any]] = []
             curve: list[dict[str, Any]] = []
             rollouts, wall_before, sessions = 0, 0.0, []
