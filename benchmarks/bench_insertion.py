@@ -18,6 +18,8 @@ mean F/T force norm over the skill's samples in contact (above :data:`CONTACT_N`
 appended to ``--out``'s ``.jsonl`` at once, so an interrupted run resumes. Run::
 
     python benchmarks/bench_insertion.py --out benchmarks/results/insertion_grid.json
+    python benchmarks/bench_insertion.py --with-push-down --shard 0/2 &   # two processes share the grid,
+    python benchmarks/bench_insertion.py --with-push-down --shard 1/2     # then rerun unsharded to report
     python benchmarks/bench_insertion.py --clearances 0.5 --errors 0 6 --tilts 0 --shapes circle --limit 2
 """
 
@@ -164,7 +166,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--spiral-only", action="store_true", help="no hybrid row (no policy needed)")
     ap.add_argument("--limit", type=int, default=None, help="first N cases only")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/insertion_grid.json"))
+    ap.add_argument("--shard", default="0/1",
+                    help="I/N: run every N-th case from the I-th (processes share the .jsonl; a shard writes no "
+                         "summary: rerun without --shard to report)")
     args = ap.parse_args(argv)
+    try:
+        shard_index, shard_count = (int(v) for v in args.shard.split("/"))
+        if not 0 <= shard_index < shard_count:
+            raise ValueError
+    except ValueError:
+        print(f"error: --shard {args.shard!r}: expected I/N with 0 <= I < N", file=sys.stderr)  # noqa: T201
+        return 2
     try:
         shapes = [PairShape(s) for s in args.shapes]
         sizes = [SizeClass(s) for s in args.sizes]
@@ -191,10 +203,10 @@ def main(argv: list[str] | None = None) -> int:
     log.parent.mkdir(parents=True, exist_ok=True)
     with Progress() as bar, log.open("a", encoding="utf-8") as sink:
         task = bar.add_task("insert grid", total=len(cases) * len(actors))
-        for shape, size, clearance, error, tilt, seed in cases:
+        for k, (shape, size, clearance, error, tilt, seed) in enumerate(cases):
             case = f"{shape.value}_{size.value}_c{clearance:g}_e{error:g}_t{tilt:g}_s{seed}"
             for mode, actor in actors.items():
-                if (case, mode) not in done:
+                if (case, mode) not in done and k % shard_count == shard_index:
                     row = {"case": case, "mode": mode, "shape": shape.value, "size": size.value,
                            "clearance_mm": clearance, "xy_error_mm": error, "tilt_deg": tilt, "seed": seed,
                            **run_case(shape, size, clearance, error, tilt, seed, actor)}
@@ -202,6 +214,9 @@ def main(argv: list[str] | None = None) -> int:
                     sink.flush()
                     done[(case, mode)] = row
                 bar.advance(task)
+    if shard_count > 1:
+        print(f"shard {args.shard} done; rerun without --shard to write {args.out}")  # noqa: T201
+        return 0
     rows = [r for r in done.values() if r["case"] in {f"{s.value}_{z.value}_c{c:g}_e{e:g}_t{t:g}_s{d}"
                                                       for s, z, c, e, t, d in cases}]
     doc = {"summary": summarise(rows, list(actors)), "rows": rows,

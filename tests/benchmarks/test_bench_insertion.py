@@ -53,3 +53,16 @@ def test_an_aligned_case_seats_and_the_run_resumes(tmp_path: Path) -> None:
 def test_a_missing_policy_is_a_clear_error(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     assert bench().main(["--policy-dir", str(tmp_path), "--limit", "1", "--out", str(tmp_path / "g.json")]) == 2
     assert "no insertion policy here" in capsys.readouterr().err
+
+
+def test_shards_split_the_cases_and_the_unsharded_rerun_reports_them_all(tmp_path: Path) -> None:
+    out = tmp_path / "grid.json"
+    base = ["--clearances", "2", "--errors", "0", "1", "--tilts", "0", "--shapes", "circle", "--spiral-only",
+            "--out", str(out)]
+    assert bench().main([*base, "--shard", "1/2"]) == 0
+    assert not out.exists()  # a shard writes no summary
+    (only,) = [json.loads(line) for line in out.with_suffix(".jsonl").read_text().splitlines()]
+    assert only["xy_error_mm"] == 1.0  # case 1 of 2
+    assert bench().main(base) == 0  # runs case 0 only, reports both
+    assert len(json.loads(out.read_text())["rows"]) == 2
+    assert bench().main([*base, "--shard", "2/2"]) == 2

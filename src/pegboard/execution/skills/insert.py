@@ -221,7 +221,9 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
         theta = 0.0
         false_captures = 0
         while True:
-            captured, theta = yield from _spiral(sk, start[:2], contact_z, yaw, theta)
+            # Hybrid hands over at the depth drop itself (the policy is trained from pre-capture states with
+            # tilt and XY error); spiral-only first confirms that the male keeps sinking under its push.
+            captured, theta = yield from _spiral(sk, start[:2], contact_z, yaw, theta, confirm=actor is None)
             detail["spiral_radius_mm"] = SPIRAL_GROWTH_M_PER_RAD * theta * 1000
             if robot.overload:
                 return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
@@ -316,9 +318,9 @@ def _back_out(sk: Skills, z: float, yaw: float) -> Generator[None, None, None]:
 
 
 def _spiral(sk: Skills, centre: np.ndarray, contact_z: float, yaw: float,
-            theta: float = 0.0) -> Generator[None, None, tuple[bool, float]]:
+            theta: float = 0.0, *, confirm: bool = True) -> Generator[None, None, tuple[bool, float]]:
     """Archimedean spiral r = b theta at constant tangential speed and constant push, from angle ``theta``;
-    capture = a depth drop that keeps sinking. Returns (captured, angle reached)."""
+    capture = a depth drop (with ``confirm``: one that keeps sinking). Returns (captured, angle reached)."""
     robot = sk.robot
     robot.stop_motion()
     robot.set_stiffness(SPIRAL_STIFFNESS)
@@ -339,6 +341,9 @@ def _spiral(sk: Skills, centre: np.ndarray, contact_z: float, yaw: float,
         if robot.overload:
             return False, theta
         if float(robot.tcp_pos()[2]) < contact_z - CAPTURE_DROP_M:
+            if not confirm:
+                robot.set_stiffness(COMPLIANT_STIFFNESS)
+                return True, theta
             # Confirm: a real capture keeps sinking under the push; a male tipping over an edge does not.
             here = robot.tcp_pos()
             robot.set_target(np.array([here[0], here[1], z_cmd]), yaw)
