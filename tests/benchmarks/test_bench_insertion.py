@@ -66,3 +66,14 @@ def test_shards_split_the_cases_and_the_unsharded_rerun_reports_them_all(tmp_pat
     assert bench().main(base) == 0  # runs case 0 only, reports both
     assert len(json.loads(out.read_text())["rows"]) == 2
     assert bench().main([*base, "--shard", "2/2"]) == 2
+
+
+def test_a_round_peg_slid_across_the_ring_seats_without_a_contact_spike() -> None:
+    # 0.5 mm clearance, 4 mm XY error: at MuJoCo's default CCD settings the peg, resting level on the ring,
+    # got a sideways contact with 3.2 mm of penetration mid-spiral and one F/T sample of 127 N (a safety stop).
+    from pegboard.execution.insertion.env import PairShape
+    from pegboard.model import SizeClass
+
+    row = bench().run_case(PairShape.CIRCLE, SizeClass.M, 0.5, 4.0, 0.0, 0, None)
+    assert row["success"], row["failure"]
+    assert row["peak_force_n"] < 50.0

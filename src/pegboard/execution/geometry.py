@@ -39,6 +39,13 @@ CONTACT_SOLREF = (0.002, 1.0)
 CONTACT_SOLIMP = (0.95, 0.99, 0.0005, 0.5, 2.0)
 IMPRATIO = 10.0
 NOSLIP_ITERATIONS = 3
+CCD_ITERATIONS = 200
+CCD_TOLERANCE = 1e-8
+"""Convex collision (MuJoCo's native CCD) run to convergence. At MuJoCo's defaults (35 iterations, 1e-6) a
+round peg sliding flat across the thin boxes of a hole's ring sometimes got a contact with a sideways normal
+and 3.2 mm of penetration while it rested level 0.01 mm above the ring: one 10 ms F/T sample of 100-240 N and
+a safety stop. Every spiral failure at 0.5 mm clearance and 4-8 mm XY error was this (issue 12); with these
+settings the same cases seat with peaks of 26-38 N."""
 PART_CONDIM = 3
 PAD_CONDIM = 4
 
@@ -333,3 +340,5 @@ def configure_physics(spec: mujoco.MjSpec) -> None:
     # Soft friction lets a grasped part creep through the pads under a sustained push (~1 mm/s at 10 N);
     # the no-slip post-pass removes the creep without stiffening the normal contact.
     spec.option.noslip_iterations = NOSLIP_ITERATIONS
+    spec.option.ccd_iterations = CCD_ITERATIONS
+    spec.option.ccd_tolerance = CCD_TOLERANCE

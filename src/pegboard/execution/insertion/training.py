@@ -88,9 +88,10 @@ logger = logging.getLogger(__name__)
 DEFAULT_EPISODE_STEPS = 50
 """Decision budget of a training and evaluation episode: 5 s of simulated time at 10 decisions per second
 (an aligned male seats in 12-16 steps; 8 mm of lateral search at 1 mm per step still fits)."""
-DEFAULT_TOTAL_STEPS = 122_880
-"""Steps of the shipped policy's run (``pegboard train insertion``'s default): 120 rollouts of 512 steps on 2
-environments, about as far as one session's spare wall time on 2 cores goes (see the policy's metrics.json)."""
+DEFAULT_TOTAL_STEPS = 81_920
+"""Steps of the shipped policy's run (``pegboard train insertion``'s default): 80 rollouts of 512 steps on 2
+environments, about half an hour on 2 cores, as far as one session's spare wall time went (the policy's
+metrics.json has the learning curve)."""
 CHECKPOINT_EVERY_STEPS = 10_240
 """Environment steps between checkpoints (ten rollouts at the default 2 x 512)."""
 CURVE_WINDOW_EPISODES = 50
