@@ -104,3 +104,16 @@ def test_first_trial_of_each_subgroup_runs_end_to_end() -> None:
     assert len(report.results) == 6
     assert all(r.sim_time_s > 0 for r in report.results)
     assert report.success_by_group["independent"] > 0
+
+
+@pytest.mark.slow
+def test_a_gear_dropped_while_lifting_is_localized_again_and_picked(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # trial_d_llm02: gear_2 slips out of the fingers during pick's lift (gOBJ clears). pick used to give up
+    # with gear_2 no longer localized, and every re-entry then failed on localized(gear_2); now pick looks for
+    # it with the camera and grasps again as another local attempt.
+    (trial,) = [t for t in trial_suite(10) if t.scene.id == "trial_d_llm02"]
+    report, (trace,) = run_trials([trial])
+    assert report.results[0].success, report.results[0].cause
+    picks = [s for s in trace.steps if s.action == "pick"]
+    assert all(s.status.value == "success" for s in picks) and trace.repairs == 0
+    assert any(s.detail.get("attempts", 1.0) >= 2 for s in picks)  # the grasp after the drop, inside pick

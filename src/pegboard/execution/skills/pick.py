@@ -163,10 +163,23 @@ def pick(sk: Skills, part_id: str) -> SkillGen:
                 # The part left the fingers: it is no longer where it was localized.
                 sk.belief.held = None
                 sk.belief.localized.pop(part_id, None)
-                if cause:
-                    return failure(motion_code(cause, PickFailure.MOTION, PickFailure.DROPPED), cause,
-                                   attempts=attempt)
-                return failure(PickFailure.SLIPPED, f"pick: {part_id} slipped out while lifting", attempts=attempt)
+                code = motion_code(cause, PickFailure.MOTION, PickFailure.DROPPED) if cause else PickFailure.SLIPPED
+                message = cause or f"pick: {part_id} slipped out while lifting"
+                if code is PickFailure.MOTION or attempt == PICK_RETRIES:
+                    return failure(code, message, attempts=attempt)
+                # Self-check: it fell while lifting, so it lies near where it was. Look for it with the
+                # camera (the robot's own sensing; a part it never localized is still refused above) and
+                # grasp again from the new pose, as another local attempt.
+                logger.info("pick %s: %s (attempt %d): localizing it again", part_id, message, attempt)
+                robot.grip(close=False, opening_m=pregrasp)
+                refresh = yield from localize(sk, part_id)
+                if not refresh.ok:
+                    return failure(code, f"{message}; then {refresh.cause}", attempts=attempt)
+                loc = sk.belief.localized[part_id]
+                bottom = loc.top_z_m - me.geometry.height_m
+                grasp_z = bottom + me.geometry.grasp_height_m
+                yaw = grasp_yaw(sk, me, loc.yaw_deg, loc.x_m, loc.y_m, pregrasp)
+                continue
             sk.belief.localized.pop(part_id, None)
             return success(attempts=attempt)
         logger.info("pick %s: no object detected (attempt %d)", part_id, attempt)
