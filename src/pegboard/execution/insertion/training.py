@@ -55,7 +55,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -913,7 +913,8 @@ def train_insertion(out_dir: Path, *, seed: int = 0, total_steps: int, n_envs: i
                                        "activation_fn": activation, "log_std_init": ppo.log_std_init})
             if ppo.init_action_mean is not None:
                 with torch.no_grad():  # before a checkpoint's weights, which replace it on a resume
-                    model.policy.action_net.bias.copy_(torch.as_tensor(ppo.init_action_mean, dtype=torch.float32))
+                    head = cast(torch.nn.Linear, model.policy.action_net)
+                    head.bias.copy_(torch.as_tensor(ppo.init_action_mean, dtype=torch.float32))
             episodes: list[list[Any]] = []
             curve: list[dict[str, Any]] = []
             rollouts, wall_before, sessions = 0, 0.0, []
