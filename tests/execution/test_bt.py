@@ -162,9 +162,10 @@ def test_jam_under_a_lowered_threshold_latches_the_stop_and_gives_up(scenes: Sce
     assert not trace.pairs[0].assembled
 
 
-def test_knocked_out_part_is_caught_by_the_drop_guard_and_repicked_by_the_repair_node(scenes: SceneFactory) -> None:
-    # After the drop the believed state has lost localized(peg_1); without repair the re-entered pick fails
-    # its precondition. The explicit repair node (opt-in) re-localizes it, searching from where it was lost.
+def test_knocked_out_part_is_caught_by_the_drop_guard_localized_again_and_repicked(scenes: SceneFactory) -> None:
+    # After the drop the believed state has lost localized(peg_1). pick itself looks for it with the camera,
+    # searching from where it was lost, and grasps again as another local attempt: no recovery and no repair
+    # node (which is off) are needed.
     scene = scenes.peg()
     knocked = []
 
@@ -180,11 +181,12 @@ def test_knocked_out_part_is_caught_by_the_drop_guard_and_repicked_by_the_repair
             cell.data.qvel[dof:dof + 6] = 0.0
             knocked.append(t)
 
-    trace = _run(scene, None, ExecuteOptions(repair=True), frame_hook=knock)
+    trace = _run(scene, None, ExecuteOptions(), frame_hook=knock)
     assert knocked
     assert trace.success, trace.cause
-    assert trace.recoveries >= 1 and trace.repairs >= 1
-    assert any(s.attempts >= 2 for s in trace.steps)
+    assert trace.recoveries == 0 and trace.repairs == 0
+    pick = next(s for s in trace.steps if s.action == "pick")
+    assert pick.status.value == "success" and pick.detail.get("attempts", 1.0) >= 2
 
 
 def test_instability_ends_the_trial_as_a_recorded_failure(scenes: SceneFactory, tmp_path: Path,
