@@ -851,18 +851,24 @@ _CHECKPOINT_FILES = frozenset({"config.json", "weights.pt", "weights.safetensors
 """What ``train jstrans`` and ``train grhp`` write; a directory holding anything else is not replaced."""
 
 
+def _refuse_foreign_files(target: Path, allowed: frozenset[str], what: str) -> None:
+    """Refuse an ``--out`` directory that holds anything but ``allowed`` (it is about to be replaced whole)."""
+    if not os.path.isdir(target) or os.path.islink(target):
+        return
+    try:
+        names = {entry.name for entry in os.scandir(target)}
+    except OSError as e:
+        raise OutputError(f"--out {target}: cannot read directory ({e.strerror or e})") from None
+    foreign = sorted(names - allowed)
+    if foreign:
+        raise OutputError(f"--out {target}: holds files that are not {what} "
+                          f"({', '.join(foreign[:3])}); refusing to replace it")
+
+
 @contextmanager
 def _checkpoint_dir(target: Path) -> Iterator[Path]:
     """A temp directory that replaces the checkpoint ``target`` whole on success (weights and config together)."""
-    if os.path.isdir(target) and not os.path.islink(target):
-        try:
-            names = {entry.name for entry in os.scandir(target)}
-        except OSError as e:
-            raise OutputError(f"--out {target}: cannot read directory ({e.strerror or e})") from None
-        foreign = sorted(names - _CHECKPOINT_FILES)
-        if foreign:
-            raise OutputError(f"--out {target}: holds files that are not a model checkpoint "
-                              f"({', '.join(foreign[:3])}); refusing to replace it")
+    _refuse_foreign_files(target, _CHECKPOINT_FILES, "a model checkpoint")
     try:
         with atomic_write_dir(target, replace=True) as tmp:
             yield tmp
@@ -954,11 +960,7 @@ def train_insertion(
     from pegboard.execution.insertion.training import train_insertion as run_training
 
     target = out_dir or shipped_policy_dir()
-    if os.path.isdir(target):
-        foreign = sorted({e.name for e in os.scandir(target)} - _INSERTION_FILES)
-        if foreign:
-            raise OutputError(f"--out {target}: holds files that are not an insertion policy "
-                              f"({', '.join(foreign[:3])}); refusing to replace it")
+    _refuse_foreign_files(target, _INSERTION_FILES, "an insertion policy")
     runs = _check_dir(run_dir or user_cache_dir() / "insertion" / f"run-seed{seed}", "--run-dir")
     total = steps or DEFAULT_TOTAL_STEPS
     stopped: dict[str, Any] = {}
@@ -1011,11 +1013,7 @@ def train_perception(
     from pegboard.perception.training.run import train_perception as run_training
 
     target = out_dir or MODELS_DIR
-    if os.path.isdir(target):
-        foreign = sorted({e.name for e in os.scandir(target)} - _PERCEPTION_FILES)
-        if foreign:
-            raise OutputError(f"--out {target}: holds files that are not perception weights "
-                              f"({', '.join(foreign[:3])}); refusing to replace it")
+    _refuse_foreign_files(target, _PERCEPTION_FILES, "perception weights")
     data_root = _check_dir(data_dir or user_cache_dir() / "perception" / "data", "--data")
     runs = _check_dir(run_dir or user_cache_dir() / "perception" / f"run-seed{seed}", "--run-dir")
     try:
