@@ -179,6 +179,14 @@ DEFAULT_STAGES = (
 XY error and 2 degrees of tilt."""
 
 
+def _json_fields(config: Any) -> dict[str, Any]:
+    """A curriculum's or grid's fields as JSON: its shapes and size classes by value."""
+    d = asdict(config)
+    d["shapes"] = [PairShape(s).value for s in config.shapes]
+    d["sizes"] = [SizeClass(s).value for s in config.sizes]
+    return d
+
+
 @dataclass(frozen=True)
 class Curriculum:
     """The whole curriculum in one place: the stages, what every stage shares, and the rule that advances it.
@@ -219,10 +227,7 @@ class Curriculum:
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-friendly fields (shapes and sizes by value)."""
-        d = asdict(self)
-        d["shapes"] = [PairShape(s).value for s in self.shapes]
-        d["sizes"] = [SizeClass(s).value for s in self.sizes]
-        return d
+        return _json_fields(self)
 
 
 @dataclass(frozen=True)
@@ -261,11 +266,8 @@ class EvalGrid:
         return out
 
     def as_dict(self) -> dict[str, Any]:
-        """JSON-friendly fields."""
-        d = asdict(self)
-        d["shapes"] = [PairShape(s).value for s in self.shapes]
-        d["sizes"] = [SizeClass(s).value for s in self.sizes]
-        return d
+        """JSON-friendly fields (shapes and sizes by value)."""
+        return _json_fields(self)
 
 
 @dataclass(frozen=True)
