@@ -94,6 +94,18 @@ def test_an_overload_interrupts_the_actor(scenes: SceneFactory) -> None:
     assert len(actor.seen) == 1
 
 
+def test_a_policy_that_runs_out_of_decisions_short_of_the_seat_hands_back_to_the_push(scenes: SceneFactory) -> None:
+    # An actor that holds the captured male where it is: it never seats it. After its budget the compliant push
+    # seats the male (rather than the capture being judged false and the spiral resumed until it times out).
+    actor = RecordingActor(np.zeros(7))
+    sk, rt, oracle = _held_peg(scenes.peg(), actor)
+    sk.belief.localized["hole_1"].x_m += 0.003
+    result = drive(rt, sk.insert("peg_1", "hole_1"), timeout_s=80)
+    assert result.ok, result.cause
+    assert len(actor.seen) == POLICY_MAX_STEPS and result.detail["policy_fallback_pushes"] == 1.0
+    assert oracle.insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
+
+
 def test_spiral_mode_needs_no_actor_and_hybrid_loads_the_policy_directory(tmp_path: Path) -> None:
     assert insertion_actor(ExecuteOptions()) is None
     with pytest.raises(FileNotFoundError, match="train insertion"):

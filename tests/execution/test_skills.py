@@ -40,6 +40,11 @@ class Rig:
         return drive(self.rt, gen, timeout_s=timeout_s)
 
 
+def _full_depth_m(r: Rig, female_id: str) -> float:
+    g = r.sk.part(female_id).geometry
+    return g.height_m - g.seat_m
+
+
 def _rig(scene: Scene) -> Rig:
     cell = build_cell(scene)
     rt = CellRuntime(cell)
@@ -74,7 +79,7 @@ def test_pick_then_insert_seats_the_peg_in_the_true_state(scenes: SceneFactory) 
     assert r.sk.belief.held == "peg_1" and r.rt.object_detected()
     result = r.run(r.sk.insert("peg_1", "hole_1"), timeout_s=80)
     assert result.ok, result.cause
-    assert result.detail["sensed_fraction"] >= SEATED_FRACTION
+    assert result.detail["sensed_fraction"] >= SEATED_FRACTION and result.detail["seen_fraction"] >= SEATED_FRACTION
     assert r.oracle.insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
     assert r.sk.belief.held is None and not r.rt.object_detected()
     # The fingers let go just clear of the peg, not at the full 85 mm stroke that would sweep the neighbours.
@@ -155,3 +160,33 @@ def test_remove_relocalizes_the_target_it_uncovered(scenes: SceneFactory) -> Non
     assert r.oracle.localization_error_mm("hole_1", loc.x_m, loc.y_m) < 0.5
     gear_now, hole_now = r.oracle.pose("gear_9"), r.oracle.pose("hole_1")
     assert np.hypot(gear_now.x_m - hole_now.x_m, gear_now.y_m - hole_now.y_m) > 0.04
+
+
+def test_insert_is_judged_again_by_the_camera_after_the_let_go(scenes: SceneFactory) -> None:
+    # The grasp says the peg went in; after the fingers open it is knocked onto the table (a test hook moves it
+    # in the simulator). The wrist camera, looking from the retreat height, sees no peg in the hole.
+    r = _rig(scenes.peg())
+    for gen in (r.sk.localize("hole_1"), r.sk.localize("peg_1"), r.sk.pick("peg_1")):
+        assert r.run(gen).ok
+    knocked: list[float] = []
+
+    def knock_after_let_go(gen):  # type: ignore[no-untyped-def]
+        try:
+            while True:
+                next(gen)
+                if not knocked and r.sk.belief.held is None:
+                    h = r.cell.parts["peg_1"]
+                    assert h.qpos_adr is not None
+                    r.cell.data.qpos[h.qpos_adr:h.qpos_adr + 7] = [0.2, -0.26, 0.0, 1.0, 0.0, 0.0, 0.0]
+                    dof = r.cell.model.jnt_dofadr[r.cell.model.body_jntadr[h.body_id]]
+                    r.cell.data.qvel[dof:dof + 6] = 0.0
+                    knocked.append(r.cell.time)
+                yield
+        except StopIteration as stop:
+            return stop.value
+
+    result = r.run(knock_after_let_go(r.sk.insert("peg_1", "hole_1")), timeout_s=80)
+    assert knocked
+    assert not result.ok and result.code == "not_seated" and "not seen in hole_1" in (result.cause or "")
+    # the grasp had sensed the full depth: only the camera caught it
+    assert result.detail["depth_reached_mm"] >= SEATED_FRACTION * 1000 * _full_depth_m(r, "hole_1")

@@ -2,15 +2,18 @@
 
 Success is judged on what the robot senses: the TCP depth the push reached below the localized female top
 (the male's bottom relative to the female's rim, through the grasp) must reach the seat's fraction, the push
-must end pressing on the seat (F/T), and after the let-go the gripper must report gOBJ cleared with the
-fingers at the commanded opening. A push that stalls short of the seat is a false capture (a male tipped
-into the edge of the opening): back out and resume the spiral where it stopped.
+must end pressing on the seat (F/T), after the let-go the gripper must report gOBJ cleared with the
+fingers at the commanded opening, and the wrist camera, from the retreat height, must see the male's top
+low enough for the same seat fraction (the male may have slid up in the grasp during the push). A push
+that stalls short of the seat is a false capture (a male tipped into the edge of the opening): back out and
+resume the spiral where it stopped.
 
 Two insertion modes (:class:`InsertionMode`): ``spiral`` pushes compliantly once the opening is captured;
 ``hybrid`` (the paper's V-B) hands control to an insertion policy at capture instead (the ``Skills``'
 ``insertion_actor``), which acts on the 12-D fusion of each decision's F/T samples and moves the commanded
 pose with the same action mapping the policy was trained with (:mod:`pegboard.execution.insertion.spaces`)
-until the sensed depth reaches the seat. The F/T hard interrupt stays armed: an overload stops the policy
+until the sensed depth reaches the seat; a policy that runs out of decisions short of the seat hands back to
+the compliant push before the capture is judged false. The F/T hard interrupt stays armed: an overload stops the policy
 within the sample that tripped it, like any other motion.
 """
 
@@ -71,6 +74,11 @@ PUSH_TIMEOUT_S = 4.0
 SPIRAL_STIFFNESS = (3000.0, 3000.0, 300.0, 60.0, 60.0, 60.0)
 INSERT_TIMEOUT_S = SPIRAL_MAX_DURATION_S + 45.0
 """Simulated-time budget of one attempt: a full 10 mm spiral plus approach, push and retreat."""
+
+
+SEAT_CHECK_GATE_M = 0.02
+"""After the let-go, the male's mask is the one of its category whose centre lies within this (XY) of the
+localized female."""
 
 
 POLICY_SAMPLES_PER_STEP = 10
@@ -173,7 +181,31 @@ def insert(sk: Skills, male_id: str, female_id: str) -> SkillGen:
                        f"({robot.finger_opening_m() * 1000:.1f} mm of {opening * 1000:.1f} mm)", **result.detail)
     if cause:
         return failure(InsertFailure.MOTION, cause, **result.detail)
+    # The grasp-based depth assumes the male did not slide up between the fingers during the push; once it
+    # is let go, the wrist camera sees where its top really is.
+    seen = seen_top(sk, male_id, loc.x_m, loc.y_m)
+    if seen is None:
+        return failure(InsertFailure.NOT_SEATED, f"insert: {male_id} not seen in {female_id} after release (no "
+                       f"{m.category.value} mask within {SEAT_CHECK_GATE_M * 1000:.0f} mm)", **result.detail)
+    seen_frac = (top + m.geometry.height_m - seen) / full_depth if full_depth > 0 else 0.0
+    result.detail["seen_fraction"] = seen_frac
+    sk.belief.poses[male_id] = BelievedPose(loc.x_m, loc.y_m, seen - m.geometry.height_m, male_yaw)
+    if seen_frac < SEATED_FRACTION:
+        return failure(InsertFailure.NOT_SEATED, f"insert: {male_id} not seated after release: its top is seen "
+                       f"{(seen - (top - full_depth + m.geometry.height_m)) * 1000:.1f} mm above the seat "
+                       f"({seen_frac:.0%} of full depth; the grasp sensed {frac:.0%})", **result.detail)
     return success(sensed_fraction=frac, **result.detail)
+
+
+def seen_top(sk: Skills, male_id: str, x_m: float, y_m: float) -> float | None:
+    """Top height (m) of ``male_id`` seen in the current wrist frame: the highest top of the masks of its
+    category whose centres lie within :data:`SEAT_CHECK_GATE_M` of (``x_m``, ``y_m``) (the highest, because
+    a gear's female may itself be a gear under it); None when there is none."""
+    category = sk.part(male_id).category
+    tops = [float(det.centre[2]) for det in sk.robot.detect()
+            if det.category is category
+            and math.hypot(float(det.centre[0]) - x_m, float(det.centre[1]) - y_m) < SEAT_CHECK_GATE_M]
+    return max(tops, default=None)
 
 
 def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.ndarray, yaw: float,
@@ -210,8 +242,7 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
     actor = sk.insertion_actor
     if depth_in >= CAPTURE_DROP_M:
         # Went straight in: push (or hand to the policy) to full depth.
-        reached = yield from (_push(sk, bottom_target) if actor is None
-                              else _policy_insert(sk, actor, rim_z, full_depth))
+        reached = yield from _seat(sk, actor, bottom_target, rim_z, full_depth, detail)
         if robot.overload:
             return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
     else:
@@ -232,8 +263,7 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
                 yield from sk.move((here[0], here[1], top + 0.03 + m.geometry.grasp_height_m), yaw)
                 return failure(InsertFailure.SPIRAL_EXHAUSTED, "insert: spiral search found no opening within 10 mm",
                                **detail)
-            reached = yield from (_push(sk, bottom_target) if actor is None
-                                  else _policy_insert(sk, actor, rim_z, full_depth))
+            reached = yield from _seat(sk, actor, bottom_target, rim_z, full_depth, detail)
             if robot.overload:
                 return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
             if rim_z - reached >= need:
@@ -249,6 +279,22 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
     detail["push_force_n"] = float(robot.ft().force[2])
     detail["insert_time_s"] = robot.time - t0
     return success(**detail)
+
+
+def _seat(sk: Skills, actor: InsertionActor | None, bottom_target: float, rim_z: float, full_depth: float,
+          detail: dict[str, float]) -> Generator[None, None, float]:
+    """From a capture to the seat: the compliant push, or the policy and, where the policy stops short of the
+    seat fraction without an overload (its decision budget ran out), the compliant push from where it
+    stopped (counted in ``detail["policy_fallback_pushes"]``). Returns the TCP height reached."""
+    if actor is None:
+        return (yield from _push(sk, bottom_target))
+    reached = yield from _policy_insert(sk, actor, rim_z, full_depth)
+    if sk.robot.overload or rim_z - reached >= SEATED_FRACTION * full_depth:
+        return reached
+    logger.info("insert: the policy stopped %.1f mm deep (seat needs %.1f mm): compliant push from there",
+                (rim_z - reached) * 1000, SEATED_FRACTION * full_depth * 1000)
+    detail["policy_fallback_pushes"] = detail.get("policy_fallback_pushes", 0.0) + 1.0
+    return (yield from _push(sk, bottom_target))
 
 
 def _push(sk: Skills, bottom_target: float) -> Generator[None, None, float]:
