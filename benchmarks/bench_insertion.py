@@ -104,14 +104,21 @@ def run_case(shape: PairShape, size: SizeClass, clearance_mm: float, error_mm: f
             result, forces = _drive_recording(rt, sk.insert(MALE_ID, FEMALE_ID), INSERT_TIMEOUT_S)
             code, cause = result.code, result.cause
             ok = bool(result.ok)
+            detail = result.detail
         except TimeoutError as err:
-            forces, code, cause, ok = [], "timeout", str(err), False
+            forces, code, cause, ok, detail = [], "timeout", str(err), False, {}
         seated = SimOracle(scene, cell).insert_fraction(MALE_ID, FEMALE_ID) >= SEATED_FRACTION
         contact = [f for f in forces if f > CONTACT_N]
         return {"success": bool(ok and seated), "sensed_success": ok, "true_seated": bool(seated),
                 "time_s": round(cell.time - t0, 3), "peak_force_n": round(max(forces, default=0.0), 2),
                 "mean_contact_force_n": round(float(np.mean(contact)), 2) if contact else 0.0,
-                "failure": None if ok else f"{code}: {cause}"}
+                "failure": None if ok else f"{code}: {cause}",
+                # how often the skill fell back on itself: a second insert after the camera saw the male short
+                # of the seat (or a seat the camera saw after the fingers, reaching for it again, pushed it
+                # home), and the compliant push after the policy ran out of decisions
+                "insert_attempts": int(detail.get("insert_attempts", 1)),
+                "seated_on_regrasp": int(detail.get("seated_on_regrasp", 0)),
+                "policy_fallback_pushes": int(detail.get("policy_fallback_pushes", 0))}
     finally:
         camera.close()
 
@@ -135,6 +142,9 @@ def summarise(rows: Sequence[dict[str, Any]], modes: Sequence[str]) -> dict[str,
             "mean_time_to_seat_s": round(float(np.mean([r["time_s"] for r in ok])), 2) if ok else None,
             "mean_peak_force_n": round(float(np.mean([r["peak_force_n"] for r in rs])), 2) if rs else None,
             "mean_contact_force_n": round(float(np.mean([r["mean_contact_force_n"] for r in rs])), 2) if rs else None,
+            "cases_inserted_twice": sum(r.get("insert_attempts", 1) > 1 for r in rs),
+            "cases_seated_on_regrasp": sum(r.get("seated_on_regrasp", 0) for r in rs),
+            "policy_fallback_pushes": sum(r.get("policy_fallback_pushes", 0) for r in rs),
             "by_clearance": {str(c): _rate([r for r in rs if r["clearance_mm"] == c])
                              for c in sorted({r["clearance_mm"] for r in rs})},
         }

@@ -9,6 +9,8 @@ from functools import cache
 from pathlib import Path
 from types import ModuleType
 
+import pytest
+
 BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_insertion.py"
 
 
@@ -46,6 +48,7 @@ def test_an_aligned_case_seats_and_the_run_resumes(tmp_path: Path) -> None:
     doc = json.loads(out.read_text())
     (row,) = doc["rows"]
     assert row["success"] and row["true_seated"] and row["peak_force_n"] > 0 and row["mode"] == "spiral"
+    assert row["insert_attempts"] == 1 and row["policy_fallback_pushes"] == 0
     assert bench().main(args) == 0  # resumed from the .jsonl: the case is not run again
     assert len(out.with_suffix(".jsonl").read_text().splitlines()) == 1
 
@@ -77,3 +80,16 @@ def test_a_round_peg_slid_across_the_ring_seats_without_a_contact_spike() -> Non
     row = bench().run_case(PairShape.CIRCLE, SizeClass.M, 0.5, 4.0, 0.0, 0, None)
     assert row["success"], row["failure"]
     assert row["peak_force_n"] < 50.0
+
+
+@pytest.mark.slow
+def test_hybrids_false_seat_is_seen_by_the_camera_and_not_reported_as_a_seat() -> None:
+    # circle 16 mm, 0.5 mm clearance, 6 mm XY error, 2 degrees tilt, shipped policy: the grasp-based depth
+    # sensed 88 % of full depth while the peg stood 20 mm short of its seat; before the camera's look after
+    # the let-go the skill reported success here. Now the skill's verdict agrees with the truth.
+    from pegboard.execution.insertion.env import PairShape
+    from pegboard.execution.insertion.policy import InsertionPolicy
+    from pegboard.model import SizeClass
+
+    row = bench().run_case(PairShape.CIRCLE, SizeClass.M, 0.5, 6.0, 2.0, 0, InsertionPolicy.load(None))
+    assert row["sensed_success"] == row["true_seated"], row

@@ -40,7 +40,10 @@ from pegboard.execution.skills.base import (
     motion_code,
     register,
     success,
+    wrap_failure,
 )
+from pegboard.execution.skills.localize import localize
+from pegboard.execution.skills.pick import pick
 from pegboard.model import ActionName, PlanStep
 from pegboard.world.state import SYMMETRY_DEG
 
@@ -76,6 +79,9 @@ INSERT_TIMEOUT_S = SPIRAL_MAX_DURATION_S + 45.0
 """Simulated-time budget of one attempt: a full 10 mm spiral plus approach, push and retreat."""
 
 
+INSERT_ATTEMPTS = 2
+"""Tries of one insert: a male the camera sees short of the seat after the let-go is picked and inserted once
+more."""
 SEAT_CHECK_GATE_M = 0.02
 """After the let-go, the male's mask is the one of its category whose centre lies within this (XY) of the
 localized female."""
@@ -129,8 +135,10 @@ def insert_step(sk: Skills, step: PlanStep) -> SkillGen:
     return insert(sk, step.target, str(step.params["into"]))
 
 
-def insert(sk: Skills, male_id: str, female_id: str) -> SkillGen:
-    """Approach, contact, spiral, push, let go, retreat; judged on sensed depth and forces (module docstring)."""
+def insert(sk: Skills, male_id: str, female_id: str, attempt: int = 1) -> SkillGen:
+    """Approach, contact, spiral, push, let go, retreat; judged on sensed depth and forces, then by the camera
+    (module docstring). A male the camera sees short of the seat is picked again and inserted once more
+    (``attempt`` counts the tries), aimed where it went part way in."""
     robot = sk.robot
     if sk.belief.held != male_id:
         return failure(InsertFailure.NOT_HOLDING, f"insert: not holding {male_id}")
@@ -183,29 +191,61 @@ def insert(sk: Skills, male_id: str, female_id: str) -> SkillGen:
         return failure(InsertFailure.MOTION, cause, **result.detail)
     # The grasp-based depth assumes the male did not slide up between the fingers during the push; once it
     # is let go, the wrist camera sees where its top really is.
-    seen = seen_top(sk, male_id, loc.x_m, loc.y_m)
+    result.detail["insert_attempts"] = float(attempt)
+    seen_frac, why = _camera_verdict(sk, male_id, female_id, top, full_depth, male_yaw, result.detail)
+    if not why:
+        return success(sensed_fraction=frac, **result.detail)
+    if seen_frac is None or attempt >= INSERT_ATTEMPTS:
+        return failure(InsertFailure.NOT_SEATED, f"{why} (the grasp sensed {frac:.0%})", **result.detail)
+    logger.info("%s: picking it again", why)
+    # It went part way in where it stands: that is the best estimate of the opening.
+    seen_at = sk.belief.poses[male_id]
+    loc.x_m, loc.y_m = seen_at.x_m, seen_at.y_m
+    for again in (localize(sk, male_id), pick(sk, male_id)):
+        res = yield from again
+        if res.ok:
+            continue
+        # The fingers may have pushed it home while they reached for it: look once more before giving up.
+        if sk.belief.held is None:
+            yield from sk.move((loc.x_m, loc.y_m, SAFE_Z_M), sk.current_yaw(), guard=False)
+            _, still = _camera_verdict(sk, male_id, female_id, top, full_depth, male_yaw, result.detail)
+            if not still:
+                return success(sensed_fraction=frac, seated_on_regrasp=1.0, **result.detail)
+        return wrap_failure(InsertFailure.NOT_SEATED, res, **result.detail)
+    return (yield from insert(sk, male_id, female_id, attempt + 1))
+
+
+def _camera_verdict(sk: Skills, male_id: str, female_id: str, top: float, full_depth: float, male_yaw: float,
+                    detail: dict[str, float]) -> tuple[float | None, str]:
+    """Look for the male in the current wrist frame (:func:`seen_male`); update its believed pose and
+    ``detail["seen_fraction"]``. Returns (the seen fraction of full depth, or None when it is not seen there;
+    why it is not seated, or "" when it is)."""
+    loc = sk.belief.localized[female_id]
+    m = sk.part(male_id)
+    seen = seen_male(sk, male_id, loc.x_m, loc.y_m)
     if seen is None:
-        return failure(InsertFailure.NOT_SEATED, f"insert: {male_id} not seen in {female_id} after release (no "
-                       f"{m.category.value} mask within {SEAT_CHECK_GATE_M * 1000:.0f} mm)", **result.detail)
-    seen_frac = (top + m.geometry.height_m - seen) / full_depth if full_depth > 0 else 0.0
-    result.detail["seen_fraction"] = seen_frac
-    sk.belief.poses[male_id] = BelievedPose(loc.x_m, loc.y_m, seen - m.geometry.height_m, male_yaw)
-    if seen_frac < SEATED_FRACTION:
-        return failure(InsertFailure.NOT_SEATED, f"insert: {male_id} not seated after release: its top is seen "
-                       f"{(seen - (top - full_depth + m.geometry.height_m)) * 1000:.1f} mm above the seat "
-                       f"({seen_frac:.0%} of full depth; the grasp sensed {frac:.0%})", **result.detail)
-    return success(sensed_fraction=frac, **result.detail)
+        return None, (f"insert: {male_id} not seen in {female_id} after release (no {m.category.value} mask "
+                      f"within {SEAT_CHECK_GATE_M * 1000:.0f} mm)")
+    seen_frac = (top + m.geometry.height_m - float(seen[2])) / full_depth if full_depth > 0 else 0.0
+    detail["seen_fraction"] = seen_frac
+    sk.belief.poses[male_id] = BelievedPose(float(seen[0]), float(seen[1]), float(seen[2]) - m.geometry.height_m,
+                                            male_yaw)
+    if seen_frac >= SEATED_FRACTION:
+        return seen_frac, ""
+    return seen_frac, (f"insert: {male_id} not seated after release: its top is seen "
+                       f"{(float(seen[2]) - (top - full_depth + m.geometry.height_m)) * 1000:.1f} mm above the "
+                       f"seat ({seen_frac:.0%} of full depth)")
 
 
-def seen_top(sk: Skills, male_id: str, x_m: float, y_m: float) -> float | None:
-    """Top height (m) of ``male_id`` seen in the current wrist frame: the highest top of the masks of its
-    category whose centres lie within :data:`SEAT_CHECK_GATE_M` of (``x_m``, ``y_m``) (the highest, because
-    a gear's female may itself be a gear under it); None when there is none."""
+def seen_male(sk: Skills, male_id: str, x_m: float, y_m: float) -> np.ndarray | None:
+    """(x, y, top) of ``male_id`` seen in the current wrist frame: of the masks of its category whose centres
+    lie within :data:`SEAT_CHECK_GATE_M` of (``x_m``, ``y_m``), the one with the highest top (the highest,
+    because a gear's female may itself be a gear under it); None when there is none."""
     category = sk.part(male_id).category
-    tops = [float(det.centre[2]) for det in sk.robot.detect()
+    near = [det.centre for det in sk.robot.detect()
             if det.category is category
             and math.hypot(float(det.centre[0]) - x_m, float(det.centre[1]) - y_m) < SEAT_CHECK_GATE_M]
-    return max(tops, default=None)
+    return max(near, key=lambda c: float(c[2]), default=None)
 
 
 def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.ndarray, yaw: float,
