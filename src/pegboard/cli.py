@@ -1002,7 +1002,10 @@ def train_perception(
     data_dir: Annotated[Path | None, typer.Option("--data", help="Rendered data (default: user cache).")] = None,
     run_dir: Annotated[Path | None, typer.Option(help="Checkpoints to resume from (default: user cache).")] = None,
     seed: Annotated[int, typer.Option(help="Training seed.", **SeedOption)] = 0,
-    threads: Annotated[int | None, typer.Option(help="Torch threads (default: torch's choice).", min=1)] = None,
+    threads: Annotated[int | None, typer.Option(help="Torch threads per training (default: 1 with --jobs 2, "
+                                                     "else torch's choice).", min=1)] = None,
+    jobs: Annotated[int, typer.Option(help="2: train the detector and the CLIP model side by side in two "
+                                           "processes; 1: one after the other.", min=1, max=2)] = 2,
 ) -> None:
     """Render the perception train/val splits, fit the size calibration, train the Mask R-CNN detector and the
     CLIP semantic model (generic stage, then domain fine-tuning); reproduces the shipped weights.
@@ -1018,7 +1021,8 @@ def train_perception(
     runs = _check_dir(run_dir or user_cache_dir() / "perception" / f"run-seed{seed}", "--run-dir")
     try:
         with atomic_write_dir(target, replace=True) as tmp:
-            summary = run_training(tmp, data_root=data_root, run_dir=runs, seed=seed, threads=threads)
+            summary = run_training(tmp, data_root=data_root, run_dir=runs, seed=seed, threads=threads,
+                                   jobs=jobs)
     except OutputError as e:
         raise OutputError(f"--out {e}") from None
     out.print_json(json.dumps({"wall": summary["wall"], "out": str(target)}))

@@ -9,6 +9,11 @@ Steps, each resumable (finished renders and training checkpoints are kept in ``d
 4. train the CLIP semantic model, generic stage then domain fine-tuning
    (:func:`pegboard.perception.training.semantic.train_semantic`).
 
+Steps 3 and 4 are independent (both read the renders, neither reads the other's output), so with ``jobs=2``
+they run side by side, the CLIP model in a spawned worker process, one torch thread each unless ``threads``
+says otherwise. One thread per training is also how the shipped weights were trained: torch's CPU kernels
+give bit-identical results for a fixed thread count, whether the other training runs beside them or not.
+
 The outputs go to ``out_dir`` (the shipped copy is ``pegboard/data/models/perception``), with a summary
 ``training.json`` of the wall time of each step next to each component's own metrics file.
 """
@@ -16,7 +21,10 @@ The outputs go to ``out_dir`` (the shipped copy is ``pegboard/data/models/percep
 from __future__ import annotations
 
 import json
+import multiprocessing
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -48,14 +56,12 @@ def reporting_scenes() -> list[Any]:
 
 
 def train_perception(out_dir: Path, *, data_root: Path, run_dir: Path, seed: int = 0, threads: int | None = None,
-                     progress: bool = True) -> dict[str, Any]:
+                     jobs: int = 1, progress: bool = True) -> dict[str, Any]:
     """Render, calibrate and train (see the module docstring); returns the summary written to ``out_dir``."""
     import shutil
 
     from pegboard.perception.learned.semantic import CONFIG_FILE, models_dir
     from pegboard.perception.training.calibration import fit_size_calibration
-    from pegboard.perception.training.detector import train_detector
-    from pegboard.perception.training.semantic import train_semantic
 
     out_dir.mkdir(parents=True, exist_ok=True)
     # The CLIP model's architecture is package data, not a training output: the new weights go beside a copy.
@@ -73,16 +79,63 @@ def train_perception(out_dir: Path, *, data_root: Path, run_dir: Path, seed: int
     t1 = time.monotonic()
     fit_size_calibration(train_paths, train_scenes, out_dir / "size_calibration.json")
     timings["calibration_s"] = round(time.monotonic() - t1, 1)
-    t2 = time.monotonic()
-    detector = train_detector(data_root, out_dir / "detector.pt", seed=seed, run_dir=run_dir / "detector",
-                              budget_s=DETECTOR_BUDGET_S, progress=progress, threads=threads)
-    timings["detector_s"] = round(time.monotonic() - t2, 1)
-    t3 = time.monotonic()
-    semantic = train_semantic(data_root, out_dir / "semantic.pt", seed=seed, run_dir=run_dir / "semantic",
-                              budget_s=SEMANTIC_BUDGET_S, progress=progress, threads=threads)
-    timings["semantic_s"] = round(time.monotonic() - t3, 1)
+    detector, semantic, model_timings = train_models(data_root, out_dir, run_dir, seed=seed, threads=threads,
+                                                     jobs=jobs, progress=progress)
+    timings.update(model_timings)
     timings["total_s"] = round(time.monotonic() - t0, 1)
-    summary = {"seed": seed, "train_scenes": TRAIN_SCENES, "val_scenes": VAL_SCENES, "wall": timings,
-               "detector": detector, "semantic": semantic}
+    summary = {"seed": seed, "train_scenes": TRAIN_SCENES, "val_scenes": VAL_SCENES, "jobs": jobs,
+               "threads": threads, "wall": timings, "detector": detector, "semantic": semantic}
     atomic_write_text(out_dir / SUMMARY_FILE, json.dumps(summary, indent=1, default=str) + "\n")
     return summary
+
+
+def train_models(data_root: Path, out_dir: Path, run_dir: Path, *, seed: int, threads: int | None, jobs: int,
+                 progress: bool = True, detector_options: dict[str, Any] | None = None,
+                 semantic_options: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any],
+                                                                         dict[str, float]]:
+    """Train the detector and the CLIP model on ``data_root``'s renders into ``out_dir``.
+
+    ``jobs=1`` trains one after the other in this process; ``jobs=2`` trains the CLIP model in a spawned
+    worker while the detector trains here (with ``threads=None``, one torch thread each, so the two fill two
+    cores). Either way both resume from ``run_dir``. ``detector_options`` and ``semantic_options`` pass extra
+    keyword arguments (step counts) to the two trainings. Returns both metrics dicts and the wall times.
+    """
+    from pegboard.perception.training.detector import train_detector
+    from pegboard.perception.training.semantic import train_semantic
+
+    if jobs not in (1, 2):
+        raise ValueError(f"jobs={jobs}: the perception training runs 1 or 2 jobs (the detector and the CLIP model)")
+    per_job_threads = 1 if jobs == 2 and threads is None else threads
+    detector_job = partial(train_detector, data_root, out_dir / "detector.pt", seed=seed, run_dir=run_dir / "detector",
+                           budget_s=DETECTOR_BUDGET_S, threads=per_job_threads, **(detector_options or {}))
+    semantic_job = partial(train_semantic, data_root, out_dir / "semantic.pt", seed=seed,
+                           run_dir=run_dir / "semantic", budget_s=SEMANTIC_BUDGET_S, threads=per_job_threads,
+                           **(semantic_options or {}))
+    t0 = time.monotonic()
+    if jobs == 1:
+        detector, detector_s = _timed(detector_job, progress=progress)
+        semantic, semantic_s = _timed(semantic_job, progress=progress)
+    else:
+        # spawn, not fork: a forked child would inherit this process's torch thread pool and any open renderer.
+        pool = multiprocessing.get_context("spawn").Pool(processes=1)
+        try:
+            pending = pool.apply_async(_timed, (semantic_job,), {"progress": False})
+            detector, detector_s = _timed(detector_job, progress=progress)
+            semantic, semantic_s = pending.get()
+            pool.close()
+        except BaseException:
+            # The worker keeps its checkpoints; stop it rather than wait for a training nobody will collect.
+            pool.terminate()
+            raise
+        finally:
+            pool.join()
+    timings = {"detector_s": round(detector_s, 1), "semantic_s": round(semantic_s, 1),
+               "models_s": round(time.monotonic() - t0, 1)}
+    return detector, semantic, timings
+
+
+def _timed(job: Callable[..., dict[str, Any]], **kwargs: Any) -> tuple[dict[str, Any], float]:
+    """Run one training job; its metrics and wall seconds (module level, so a worker process can run it)."""
+    t0 = time.monotonic()
+    result = job(**kwargs)
+    return result, time.monotonic() - t0
