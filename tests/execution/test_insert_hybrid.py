@@ -106,6 +106,21 @@ def test_a_policy_that_runs_out_of_decisions_short_of_the_seat_hands_back_to_the
     assert oracle.insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
 
 
+def test_after_a_false_capture_under_the_policy_the_insert_runs_spiral_only(scenes: SceneFactory) -> None:
+    # An actor that pushes the captured male sideways into the wall of the opening: the compliant push from
+    # where it leaves it stalls short of the seat, a false capture. The policy is not asked again: the spiral
+    # restarts, confirms its capture and the compliant push seats the male (asked again, this actor would jam
+    # it at every capture until the insert runs out of time).
+    actor = RecordingActor(np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    sk, rt, oracle = _held_peg(scenes.peg(), actor)
+    sk.belief.localized["hole_1"].x_m += 0.003
+    result = drive(rt, sk.insert("peg_1", "hole_1"), timeout_s=120)
+    assert result.ok, result.cause
+    assert result.detail["false_captures"] >= 1.0 and result.detail["policy_handbacks"] == 1.0
+    assert len(actor.seen) == POLICY_MAX_STEPS
+    assert oracle.insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
+
+
 def test_spiral_mode_needs_no_actor_and_hybrid_loads_the_policy_directory(tmp_path: Path) -> None:
     assert insertion_actor(ExecuteOptions()) is None
     with pytest.raises(FileNotFoundError, match="train insertion"):

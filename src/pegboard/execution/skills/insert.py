@@ -13,8 +13,9 @@ Two insertion modes (:class:`InsertionMode`): ``spiral`` pushes compliantly once
 ``insertion_actor``), which acts on the 12-D fusion of each decision's F/T samples and moves the commanded
 pose with the same action mapping the policy was trained with (:mod:`pegboard.execution.insertion.spaces`)
 until the sensed depth reaches the seat; a policy that runs out of decisions short of the seat hands back to
-the compliant push before the capture is judged false. The F/T hard interrupt stays armed: an overload stops the policy
-within the sample that tripped it, like any other motion.
+the compliant push before the capture is judged false, and after a false capture under the policy the rest of
+the insert runs spiral-only (``detail["policy_handbacks"]``). The F/T hard interrupt stays armed: an overload
+stops the policy within the sample that tripped it, like any other motion.
 """
 
 from __future__ import annotations
@@ -291,10 +292,11 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
         # contact plane and resume the spiral where it stopped.
         theta = 0.0
         false_captures = 0
+        policy = actor
         while True:
             # Hybrid hands over at the depth drop itself (the policy is trained from pre-capture states with
             # tilt and XY error); spiral-only first confirms that the male keeps sinking under its push.
-            captured, theta = yield from _spiral(sk, start[:2], contact_z, yaw, theta, confirm=actor is None)
+            captured, theta = yield from _spiral(sk, start[:2], contact_z, yaw, theta, confirm=policy is None)
             detail["spiral_radius_mm"] = SPIRAL_GROWTH_M_PER_RAD * theta * 1000
             if robot.overload:
                 return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
@@ -303,7 +305,7 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
                 yield from sk.move((here[0], here[1], top + 0.03 + m.geometry.grasp_height_m), yaw)
                 return failure(InsertFailure.SPIRAL_EXHAUSTED, "insert: spiral search found no opening within 10 mm",
                                **detail)
-            reached = yield from _seat(sk, actor, bottom_target, rim_z, full_depth, detail)
+            reached = yield from _seat(sk, policy, bottom_target, rim_z, full_depth, detail)
             if robot.overload:
                 return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
             if rim_z - reached >= need:
@@ -315,6 +317,13 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
             yield from _back_out(sk, contact_z + 0.002, yaw)
             if robot.overload:
                 return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
+            if policy is not None:
+                # The policy had its capture and it stalled: the rest of this insert is spiral-only's, from the
+                # spiral's start (confirmed captures, the compliant push), so a hole where the policy keeps
+                # catching the rim costs hybrid one false capture, not its whole time budget.
+                policy, theta = None, 0.0
+                detail["policy_handbacks"] = 1.0
+                logger.info("insert: false capture under the policy: spiral-only from here")
     detail["depth_reached_mm"] = (rim_z - reached) * 1000
     detail["push_force_n"] = float(robot.ft().force[2])
     detail["insert_time_s"] = robot.time - t0
