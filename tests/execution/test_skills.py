@@ -6,13 +6,14 @@ checks the outcome against the simulator's truth with the :class:`SimOracle` (th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
 
-from pegboard.execution.cell import Cell, build_cell
+from pegboard.execution.cell import SAFE_Z_M, Cell, build_cell
 from pegboard.execution.executor import believed_held
 from pegboard.execution.interface import RobotInterface
 from pegboard.execution.oracle import SEATED_FRACTION, SimOracle
@@ -160,6 +161,46 @@ def test_remove_relocalizes_the_target_it_uncovered(scenes: SceneFactory) -> Non
     assert r.oracle.localization_error_mm("hole_1", loc.x_m, loc.y_m) < 0.5
     gear_now, hole_now = r.oracle.pose("gear_9"), r.oracle.pose("hole_1")
     assert np.hypot(gear_now.x_m - hole_now.x_m, gear_now.y_m - hole_now.y_m) > 0.04
+
+
+def test_a_peg_lying_across_the_hole_is_not_taken_for_a_seated_one(scenes: SceneFactory) -> None:
+    # After the let-go the peg is laid on its side across the hole's top (a test hook in the simulator), a few
+    # mm off the hole's centre, as trial_i_mixed01's peg ended under hybrid insertion. Its top is then about
+    # where a seated peg's top would be; only its outline shows that it is lying there.
+    r = _rig(scenes.peg())
+    for gen in (r.sk.localize("hole_1"), r.sk.localize("peg_1"), r.sk.pick("peg_1")):
+        assert r.run(gen).ok
+    peg, hole = r.sk.part("peg_1").geometry, r.sk.part("hole_1").geometry
+    hx, hy, hz = r.cell.part_pos("hole_1")
+    laid: list[float] = []
+
+    def lay_after_let_go(gen):  # type: ignore[no-untyped-def]
+        try:
+            while True:
+                next(gen)
+                # once the open fingers have retreated most of the way (they must not be hit), before the look
+                if not laid and r.sk.belief.held is None and r.sk.robot.tcp_pos()[2] > SAFE_Z_M - 0.03:
+                    h = r.cell.parts["peg_1"]
+                    assert h.qpos_adr is not None
+                    # bottom face centre at the origin, axis along +y after a quarter turn about x: centre 4 mm
+                    # off the hole's centre
+                    q = [math.cos(math.pi / 4), -math.sin(math.pi / 4), 0.0, 0.0]
+                    r.cell.data.qpos[h.qpos_adr:h.qpos_adr + 7] = [
+                        hx, hy + 0.004 - peg.height_m / 2, hz + hole.height_m + peg.grasp_width_m / 2 + 0.0005, *q]
+                    dof = r.cell.model.jnt_dofadr[r.cell.model.body_jntadr[h.body_id]]
+                    r.cell.data.qvel[dof:dof + 6] = 0.0
+                    laid.append(r.cell.time)
+                yield
+        except StopIteration as stop:
+            return stop.value
+
+    result = r.run(lay_after_let_go(r.sk.insert("peg_1", "hole_1")), timeout_s=80)
+    assert laid
+    assert r.oracle.insert_fraction("peg_1", "hole_1") == 0.0  # the truth: not in the hole
+    assert not result.ok and result.code == "not_seated" and "lying" in (result.cause or ""), result.cause
+    # the height alone would have passed it
+    assert result.detail["seen_fraction"] >= SEATED_FRACTION
+    assert result.detail["seen_spread_mm"] > 1000 * peg.grasp_width_m
 
 
 def test_insert_is_judged_again_by_the_camera_after_the_let_go(scenes: SceneFactory) -> None:

@@ -4,7 +4,9 @@ Success is judged on what the robot senses: the TCP depth the push reached below
 (the male's bottom relative to the female's rim, through the grasp) must reach the seat's fraction, the push
 must end pressing on the seat (F/T), after the let-go the gripper must report gOBJ cleared with the
 fingers at the commanded opening, and the wrist camera, from the retreat height, must see the male's top
-low enough for the same seat fraction (the male may have slid up in the grasp during the push). A push
+low enough for the same seat fraction (the male may have slid up in the grasp during the push) and its
+outline no wider than its own footprint (a peg lying across the female's top shows its top at about the
+height a seated one would). A push
 that stalls short of the seat is a false capture (a male tipped into the edge of the opening): back out and
 resume the spiral where it stopped.
 
@@ -32,7 +34,7 @@ from pegboard.execution.cell import SAFE_Z_M
 from pegboard.execution.control import COMPLIANT_STIFFNESS, FREE_STIFFNESS
 from pegboard.execution.insertion.policy import InsertionActor
 from pegboard.execution.insertion.spaces import INSERTION_STIFFNESS, ActionMapping, ToolTarget, fuse_wrenches
-from pegboard.execution.interface import PerceivedPart
+from pegboard.execution.interface import MaskDetection, PerceivedPart
 from pegboard.execution.skills.base import (
     BelievedPose,
     SkillGen,
@@ -86,6 +88,10 @@ more."""
 SEAT_CHECK_GATE_M = 0.02
 """After the let-go, the male's mask is the one of its category whose centre lies within this (XY) of the
 localized female."""
+UPRIGHT_MARGIN_M = 0.002
+"""A male standing in its female shows the camera no point farther from its mask's centre (XY) than its own
+footprint's corner, ``grasp_width / sqrt(2)`` for every shape (a square's; a circle's and a hexagon's lie
+inside it), plus this margin for depth noise at the mask's edge."""
 
 
 POLICY_SAMPLES_PER_STEP = 10
@@ -223,14 +229,23 @@ def _camera_verdict(sk: Skills, male_id: str, female_id: str, top: float, full_d
     why it is not seated, or "" when it is)."""
     loc = sk.belief.localized[female_id]
     m = sk.part(male_id)
-    seen = seen_male(sk, male_id, loc.x_m, loc.y_m)
-    if seen is None:
+    mask = seen_male(sk, male_id, loc.x_m, loc.y_m)
+    if mask is None:
         return None, (f"insert: {male_id} not seen in {female_id} after release (no {m.category.value} mask "
                       f"within {SEAT_CHECK_GATE_M * 1000:.0f} mm)")
+    seen = mask.centre
     seen_frac = (top + m.geometry.height_m - float(seen[2])) / full_depth if full_depth > 0 else 0.0
     detail["seen_fraction"] = seen_frac
     sk.belief.poses[male_id] = BelievedPose(float(seen[0]), float(seen[1]), float(seen[2]) - m.geometry.height_m,
                                             male_yaw)
+    # A peg lying across the female's top can show its top at the very height a seated one would: only its
+    # outline, far wider than its own footprint, tells the two apart.
+    spread = float(np.max(np.linalg.norm(mask.points[:, :2] - seen[:2], axis=1)))
+    allowed = m.geometry.grasp_width_m / math.sqrt(2.0) + UPRIGHT_MARGIN_M
+    detail["seen_spread_mm"] = spread * 1000
+    if spread > allowed:
+        return None, (f"insert: {male_id} is seen lying on {female_id}, not standing in it (its mask reaches "
+                      f"{spread * 1000:.1f} mm from its centre; standing, at most {allowed * 1000:.1f} mm)")
     if seen_frac >= SEATED_FRACTION:
         return seen_frac, ""
     return seen_frac, (f"insert: {male_id} not seated after release: its top is seen "
@@ -238,15 +253,15 @@ def _camera_verdict(sk: Skills, male_id: str, female_id: str, top: float, full_d
                        f"seat ({seen_frac:.0%} of full depth)")
 
 
-def seen_male(sk: Skills, male_id: str, x_m: float, y_m: float) -> np.ndarray | None:
-    """(x, y, top) of ``male_id`` seen in the current wrist frame: of the masks of its category whose centres
-    lie within :data:`SEAT_CHECK_GATE_M` of (``x_m``, ``y_m``), the one with the highest top (the highest,
-    because a gear's female may itself be a gear under it); None when there is none."""
+def seen_male(sk: Skills, male_id: str, x_m: float, y_m: float) -> MaskDetection | None:
+    """The mask of ``male_id`` in the current wrist frame: of the masks of its category whose centres lie
+    within :data:`SEAT_CHECK_GATE_M` of (``x_m``, ``y_m``), the one with the highest top (the highest, because a
+    gear's female may itself be a gear under it); None when there is none."""
     category = sk.part(male_id).category
-    near = [det.centre for det in sk.robot.detect()
+    near = [det for det in sk.robot.detect()
             if det.category is category
             and math.hypot(float(det.centre[0]) - x_m, float(det.centre[1]) - y_m) < SEAT_CHECK_GATE_M]
-    return max(near, key=lambda c: float(c[2]), default=None)
+    return max(near, key=lambda d: float(d.centre[2]), default=None)
 
 
 def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.ndarray, yaw: float,
