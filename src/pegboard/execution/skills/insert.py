@@ -88,10 +88,14 @@ more."""
 SEAT_CHECK_GATE_M = 0.02
 """After the let-go, the male's mask is the one of its category whose centre lies within this (XY) of the
 localized female."""
+UPRIGHT_BAND_M = 0.003
+"""The male's outline is read from its mask's points within this of its top: a standing male's top face (and
+the top of its sides), a lying peg's upper strip along its length. Points lower down are left out: at a mask's
+edge they back-project with a depth that may belong to what lies behind it."""
 UPRIGHT_MARGIN_M = 0.002
-"""A male standing in its female shows the camera no point farther from its mask's centre (XY) than its own
+"""A male standing in its female shows no point of that band farther from the band's centre (XY) than its own
 footprint's corner, ``grasp_width / sqrt(2)`` for every shape (a square's; a circle's and a hexagon's lie
-inside it), plus this margin for depth noise at the mask's edge."""
+inside it), plus this margin."""
 
 
 POLICY_SAMPLES_PER_STEP = 10
@@ -240,7 +244,8 @@ def _camera_verdict(sk: Skills, male_id: str, female_id: str, top: float, full_d
                                             male_yaw)
     # A peg lying across the female's top can show its top at the very height a seated one would: only its
     # outline, far wider than its own footprint, tells the two apart.
-    spread = float(np.max(np.linalg.norm(mask.points[:, :2] - seen[:2], axis=1)))
+    band = mask.points[mask.points[:, 2] > float(seen[2]) - UPRIGHT_BAND_M, :2]
+    spread = float(np.max(np.linalg.norm(band - band.mean(axis=0), axis=1)))
     allowed = m.geometry.grasp_width_m / math.sqrt(2.0) + UPRIGHT_MARGIN_M
     detail["seen_spread_mm"] = spread * 1000
     if spread > allowed:
