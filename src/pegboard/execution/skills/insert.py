@@ -90,8 +90,9 @@ SEAT_CHECK_GATE_M = 0.02
 localized female."""
 UPRIGHT_BAND_M = 0.003
 """The male's outline is read from its mask's points within this of its top: a standing male's top face (and
-the top of its sides), a lying peg's upper strip along its length. Points lower down are left out: at a mask's
-edge they back-project with a depth that may belong to what lies behind it."""
+the top of its sides), a lying peg's upper strip along its length. Points lower down are left out: a seated
+gear's whole mask reaches about 9 mm beyond its tip radius from the mask's centre (measured; the cause is not
+pinned down), its top band does not."""
 UPRIGHT_MARGIN_M = 0.002
 """A male standing in its female shows no point of that band farther from the band's centre (XY) than its own
 footprint's corner, ``grasp_width / sqrt(2)`` for every shape (a square's; a circle's and a hexagon's lie
