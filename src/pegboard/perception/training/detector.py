@@ -23,7 +23,7 @@ import platform
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 import torch
@@ -195,7 +195,9 @@ def train_detector(data_root: Path, out_path: Path, *, seed: int = 0, run_dir: P
                     for group in optimiser.param_groups:
                         group["lr"] = _learning_rate(step, steps)
                     loss_dict = model(images, targets)
-                    loss = sum(loss_dict.values())
+                    # Python's sum, in the dict's order, as the shipped weights were trained (a stacked sum
+                    # could round differently); the cast only tells the type checker it is a tensor.
+                    loss = cast(torch.Tensor, sum(loss_dict.values()))
                     optimiser.zero_grad(set_to_none=True)
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(model.parameters(), GRAD_CLIP_NORM)
