@@ -7,7 +7,7 @@ checks the outcome against the simulator's truth with the :class:`SimOracle` (th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -36,6 +36,8 @@ class Rig:
     rt: CellRuntime
     cell: Cell
     oracle: SimOracle
+    hooked: list[float] = field(default_factory=list)
+    """Tick times at which a test hook moved a part (see ``_teleport_once``)."""
 
     def run(self, gen, timeout_s: float = 60.0):  # type: ignore[no-untyped-def]
         return drive(self.rt, gen, timeout_s=timeout_s)
@@ -163,6 +165,25 @@ def test_remove_relocalizes_the_target_it_uncovered(scenes: SceneFactory) -> Non
     assert np.hypot(gear_now.x_m - hole_now.x_m, gear_now.y_m - hole_now.y_m) > 0.04
 
 
+def _teleport_once(r: Rig, gen, part_id: str, qpos: list[float], when):  # type: ignore[no-untyped-def]
+    """Drive ``gen``; at the first tick where ``when()`` holds, put ``part_id`` at ``qpos`` (x, y, z, quaternion
+    w, x, y, z) at rest in the simulator (a test hook the skills cannot see). Returns the skill's result; the
+    hook's tick times go to ``r.hooked``."""
+    try:
+        while True:
+            next(gen)
+            if not r.hooked and when():
+                h = r.cell.parts[part_id]
+                assert h.qpos_adr is not None
+                r.cell.data.qpos[h.qpos_adr:h.qpos_adr + 7] = qpos
+                dof = r.cell.model.jnt_dofadr[r.cell.model.body_jntadr[h.body_id]]
+                r.cell.data.qvel[dof:dof + 6] = 0.0
+                r.hooked.append(r.cell.time)
+            yield
+    except StopIteration as stop:
+        return stop.value
+
+
 def test_a_peg_lying_across_the_hole_is_not_taken_for_a_seated_one(scenes: SceneFactory) -> None:
     # After the let-go the peg is laid on its side across the hole's top (a test hook in the simulator), a few
     # mm off the hole's centre, as trial_i_mixed01's peg ended under hybrid insertion. Its top is then about
@@ -172,30 +193,14 @@ def test_a_peg_lying_across_the_hole_is_not_taken_for_a_seated_one(scenes: Scene
         assert r.run(gen).ok
     peg, hole = r.sk.part("peg_1").geometry, r.sk.part("hole_1").geometry
     hx, hy, hz = r.cell.part_pos("hole_1")
-    laid: list[float] = []
-
-    def lay_after_let_go(gen):  # type: ignore[no-untyped-def]
-        try:
-            while True:
-                next(gen)
-                # once the open fingers have retreated most of the way (they must not be hit), before the look
-                if not laid and r.sk.belief.held is None and r.sk.robot.tcp_pos()[2] > SAFE_Z_M - 0.03:
-                    h = r.cell.parts["peg_1"]
-                    assert h.qpos_adr is not None
-                    # bottom face centre at the origin, axis along +y after a quarter turn about x: centre 4 mm
-                    # off the hole's centre
-                    q = [math.cos(math.pi / 4), -math.sin(math.pi / 4), 0.0, 0.0]
-                    r.cell.data.qpos[h.qpos_adr:h.qpos_adr + 7] = [
-                        hx, hy + 0.004 - peg.height_m / 2, hz + hole.height_m + peg.grasp_width_m / 2 + 0.0005, *q]
-                    dof = r.cell.model.jnt_dofadr[r.cell.model.body_jntadr[h.body_id]]
-                    r.cell.data.qvel[dof:dof + 6] = 0.0
-                    laid.append(r.cell.time)
-                yield
-        except StopIteration as stop:
-            return stop.value
-
-    result = r.run(lay_after_let_go(r.sk.insert("peg_1", "hole_1")), timeout_s=80)
-    assert laid
+    # bottom face centre at the origin, axis along +y after a quarter turn about x: centre 4 mm off the hole's
+    # centre; laid once the open fingers have retreated most of the way (they must not be hit), before the look
+    lying = [hx, hy + 0.004 - peg.height_m / 2, hz + hole.height_m + peg.grasp_width_m / 2 + 0.0005,
+             math.cos(math.pi / 4), -math.sin(math.pi / 4), 0.0, 0.0]
+    result = r.run(_teleport_once(r, r.sk.insert("peg_1", "hole_1"), "peg_1", lying,
+                                  lambda: r.sk.belief.held is None and r.sk.robot.tcp_pos()[2] > SAFE_Z_M - 0.03),
+                   timeout_s=80)
+    assert r.hooked
     assert r.oracle.insert_fraction("peg_1", "hole_1") == 0.0  # the truth: not in the hole
     assert not result.ok and result.code == "not_seated" and "lying" in (result.cause or ""), result.cause
     # the height alone would have passed it
@@ -209,25 +214,9 @@ def test_insert_is_judged_again_by_the_camera_after_the_let_go(scenes: SceneFact
     r = _rig(scenes.peg())
     for gen in (r.sk.localize("hole_1"), r.sk.localize("peg_1"), r.sk.pick("peg_1")):
         assert r.run(gen).ok
-    knocked: list[float] = []
-
-    def knock_after_let_go(gen):  # type: ignore[no-untyped-def]
-        try:
-            while True:
-                next(gen)
-                if not knocked and r.sk.belief.held is None:
-                    h = r.cell.parts["peg_1"]
-                    assert h.qpos_adr is not None
-                    r.cell.data.qpos[h.qpos_adr:h.qpos_adr + 7] = [0.2, -0.26, 0.0, 1.0, 0.0, 0.0, 0.0]
-                    dof = r.cell.model.jnt_dofadr[r.cell.model.body_jntadr[h.body_id]]
-                    r.cell.data.qvel[dof:dof + 6] = 0.0
-                    knocked.append(r.cell.time)
-                yield
-        except StopIteration as stop:
-            return stop.value
-
-    result = r.run(knock_after_let_go(r.sk.insert("peg_1", "hole_1")), timeout_s=80)
-    assert knocked
+    result = r.run(_teleport_once(r, r.sk.insert("peg_1", "hole_1"), "peg_1", [0.2, -0.26, 0.0, 1.0, 0.0, 0.0, 0.0],
+                                  lambda: r.sk.belief.held is None), timeout_s=80)
+    assert r.hooked
     assert not result.ok and result.code == "not_seated" and "not seen in hole_1" in (result.cause or "")
     # the grasp had sensed the full depth: only the camera caught it
     assert result.detail["depth_reached_mm"] >= SEATED_FRACTION * 1000 * _full_depth_m(r, "hole_1")
