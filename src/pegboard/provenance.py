@@ -53,6 +53,31 @@ def git_state(cwd: Path | None = None) -> dict[str, Any]:
     return {"sha": sha, "dirty": bool(status) if status is not None else None}
 
 
+def cpu_info() -> dict[str, str | None]:
+    """The processor a result was computed on: architecture, model name, and the SIMD level torch's CPU kernels
+    dispatch to (when the process has imported torch).
+
+    Recorded because learned weights are bit-reproducible from their seed only on the same kernels: the same
+    run gives different floats on an AVX2 and an AVX-512 machine."""
+    model = None
+    try:
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace").splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    capability = None
+    torch = sys.modules.get("torch")  # only where the result used torch: importing it here costs seconds
+    if torch is not None:
+        try:
+            capability = str(torch.backends.cpu.get_cpu_capability())
+        except (AttributeError, RuntimeError):
+            pass
+    return {"machine": platform.machine(), "model": model or platform.processor() or None,
+            "torch_cpu_capability": capability}
+
+
 def manifest(config: Mapping[str, Any], seeds: Mapping[str, Any]) -> dict[str, Any]:
     """The manifest of a result: code version, packages, platform, command, ``config`` and ``seeds``."""
     return {
@@ -62,6 +87,7 @@ def manifest(config: Mapping[str, Any], seeds: Mapping[str, Any]) -> dict[str, A
         "packages": package_versions(),
         "python": platform.python_version(),
         "platform": platform.platform(),
+        "cpu": cpu_info(),
         "command": sys.argv,
         "config": dict(config),
         "seeds": dict(seeds),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -88,3 +89,12 @@ def test_bad_executor_choices_refuse(tmp_path: Path, run_cli: CliRunner) -> None
     code, output = run_cli(["bench", "--config", "C1", "--suite", "dev", "--executor", "slurm",
                             "--out", str(tmp_path / "r")])
     assert code == 2 and "unknown executor 'slurm'" in output and output.count("\n") <= 2, output
+
+
+def test_local_ray_tasks_run_at_the_drivers_priority() -> None:
+    pytest.importorskip("ray")
+    scene = load_suite("dev").scenes[0]
+    # A lambda pickles by value, so the worker needs nothing from the test module.
+    job = lambda _scene: {"nice": os.nice(0)}  # noqa: E731
+    results = list(RayExecutor(num_cpus=1).map(job, [scene]))  # type: ignore[arg-type]
+    assert results == [(scene, {"nice": os.nice(0)})]

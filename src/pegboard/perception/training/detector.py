@@ -44,6 +44,7 @@ from pegboard.perception.learned.detector import (
     frame_tensor,
 )
 from pegboard.perception.training.data import CATEGORY_IDS, RenderSample, read_sample, sample_paths
+from pegboard.provenance import cpu_info
 
 log = logging.getLogger(__name__)
 
@@ -231,7 +232,7 @@ def train_detector(data_root: Path, out_path: Path, *, seed: int = 0, run_dir: P
             "data_root": str(data_root), "train_samples": len(train_paths), "val_samples": len(val_paths),
             "final_loss_mean_last_50": round(float(np.mean(losses[-50:])), 4) if losses else None,
             "params": count_parameters(model), "file_bytes": out_path.stat().st_size,
-            "machine": platform.processor() or platform.machine(),
+            "machine": platform.processor() or platform.machine(), "cpu": cpu_info(),
         }
         if val_paths:
             metrics["val"] = evaluate_detector(detector, val_paths, progress=progress)

@@ -36,6 +36,7 @@ from pegboard.perception.training.data import (
     perception_scenes,
     render_split,
 )
+from pegboard.provenance import cpu_info
 
 TRAIN_SCENES = 700
 VAL_SCENES = 120
@@ -84,7 +85,7 @@ def train_perception(out_dir: Path, *, data_root: Path, run_dir: Path, seed: int
     timings.update(model_timings)
     timings["total_s"] = round(time.monotonic() - t0, 1)
     summary = {"seed": seed, "train_scenes": TRAIN_SCENES, "val_scenes": VAL_SCENES, "jobs": jobs,
-               "threads": threads, "wall": timings, "detector": detector, "semantic": semantic}
+               "threads": threads, "wall": timings, "cpu": cpu_info(), "detector": detector, "semantic": semantic}
     atomic_write_text(out_dir / SUMMARY_FILE, json.dumps(summary, indent=1, default=str) + "\n")
     return summary
 

@@ -61,6 +61,7 @@ from pegboard.perception.learned.semantic import (
     torch_threads,
 )
 from pegboard.perception.training.data import read_sample, sample_paths
+from pegboard.provenance import cpu_info
 
 logger = logging.getLogger(__name__)
 
@@ -565,6 +566,7 @@ def train_semantic(data_root: Path, out_path: Path, *, seed: int = 0, run_dir: P
                    "stored": n_params - table.numel() + n_vocab * table.shape[1]},
         "file_bytes": {"finetuned": out_path.stat().st_size, "pretrained": pretrained_path.stat().st_size},
         "logit_scale": {name: round(m.logit_scale, 3) for name, m in stages.items()},
+        "cpu": cpu_info(),
         "classify_ms_per_instance": round(timing, 3),
         "val": {name: {k: v for k, v in e.items() if k != "records"} for name, e in evals.items()},
     }
