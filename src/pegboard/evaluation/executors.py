@@ -105,10 +105,10 @@ class RayExecutor:
         options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                    "runtime_env": {"env_vars": forwarded_env()}}
         if self.address is None:
+            options["num_cpus"] = self.num_cpus
             # A local instance's tasks run at the driver's priority: Ray renices its workers to 15 by default,
             # which starves a bench run on a machine that has other work (a joined cluster keeps its own
             # configuration).
-            options["num_cpus"] = self.num_cpus
             options["_system_config"] = {"worker_niceness": 0}
         try:
             ray.init(address=self.address, **options)
