@@ -140,3 +140,38 @@ def test_execute_refuses_an_unknown_mode_and_a_missing_policy(tmp_path: Path, ru
     code, output = run_cli(["execute", str(scene_file), str(plan_file), "--insertion", "hybrid",
                             "--policy-dir", str(tmp_path / "none")])
     assert code == 2 and "no insertion policy here" in output and output.count("\n") <= 3, output
+
+
+def test_the_push_after_the_policy_points_the_tool_straight_down_again(scenes: SceneFactory,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    # An actor that only tilts the tool: after its budget the compliant push takes over, and it must command the
+    # tool straight down at the insertion yaw, not keep the policy's tilted orientation (a tilted push jams the
+    # male against the wall of the opening).
+    from scipy.spatial.transform import Rotation
+
+    from pegboard.execution.robot import tool_down_quat
+    from pegboard.execution.skills import insert as insert_module
+
+    actor = RecordingActor(np.array([0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]))
+    sk, rt, _ = _held_peg(scenes.peg(), actor)
+    sk.belief.localized["hole_1"].x_m += 0.003
+    commanded: list[tuple[np.ndarray, np.ndarray, float]] = []
+    push = insert_module._push
+
+    def recording_push(skills: Skills, bottom_target: float, yaw: float):  # type: ignore[no-untyped-def]
+        tilted = np.array(rt.controller.target_quat)
+        result = yield from push(skills, bottom_target, yaw)
+        commanded.append((tilted, np.array(rt.controller.target_quat), yaw))
+        return result
+
+    monkeypatch.setattr(insert_module, "_push", recording_push)
+    drive(rt, sk.insert("peg_1", "hole_1"), timeout_s=120)
+    assert len(actor.seen) == POLICY_MAX_STEPS and commanded
+    tilted, pushed, yaw = commanded[0]
+
+    def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+        ra, rb = (Rotation.from_quat([q[1], q[2], q[3], q[0]]) for q in (a, b))  # MuJoCo's w, x, y, z
+        return float(np.degrees((ra.inv() * rb).magnitude()))
+
+    assert angle_deg(tilted, tool_down_quat(yaw)) > 1.0  # the actor did tilt the commanded tool
+    assert angle_deg(pushed, tool_down_quat(yaw)) < 1e-6

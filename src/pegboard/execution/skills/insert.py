@@ -304,7 +304,7 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
     actor = sk.insertion_actor
     if depth_in >= CAPTURE_DROP_M:
         # Went straight in: push (or hand to the policy) to full depth.
-        reached = yield from _seat(sk, actor, bottom_target, rim_z, full_depth, detail)
+        reached = yield from _seat(sk, actor, bottom_target, rim_z, full_depth, yaw, detail)
         if robot.overload:
             return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
     else:
@@ -326,7 +326,7 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
                 yield from sk.move((here[0], here[1], top + 0.03 + m.geometry.grasp_height_m), yaw)
                 return failure(InsertFailure.SPIRAL_EXHAUSTED, "insert: spiral search found no opening within 10 mm",
                                **detail)
-            reached = yield from _seat(sk, policy, bottom_target, rim_z, full_depth, detail)
+            reached = yield from _seat(sk, policy, bottom_target, rim_z, full_depth, yaw, detail)
             if robot.overload:
                 return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
             if rim_z - reached >= need:
@@ -352,28 +352,30 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
 
 
 def _seat(sk: Skills, actor: InsertionActor | None, bottom_target: float, rim_z: float, full_depth: float,
-          detail: dict[str, float]) -> Generator[None, None, float]:
+          yaw: float, detail: dict[str, float]) -> Generator[None, None, float]:
     """From a capture to the seat: the compliant push, or the policy and, where the policy stops short of the
     seat fraction without an overload (its decision budget ran out), the compliant push from where it
     stopped (counted in ``detail["policy_fallback_pushes"]``). Returns the TCP height reached."""
     if actor is None:
-        return (yield from _push(sk, bottom_target))
+        return (yield from _push(sk, bottom_target, yaw))
     reached = yield from _policy_insert(sk, actor, rim_z, full_depth)
     if sk.robot.overload or rim_z - reached >= SEATED_FRACTION * full_depth:
         return reached
     logger.info("insert: the policy stopped %.1f mm deep (seat needs %.1f mm): compliant push from there",
                 (rim_z - reached) * 1000, SEATED_FRACTION * full_depth * 1000)
     detail["policy_fallback_pushes"] = detail.get("policy_fallback_pushes", 0.0) + 1.0
-    return (yield from _push(sk, bottom_target))
+    return (yield from _push(sk, bottom_target, yaw))
 
 
-def _push(sk: Skills, bottom_target: float) -> Generator[None, None, float]:
-    """Compliant push towards a target below the seat until the TCP stalls; returns the TCP height reached."""
+def _push(sk: Skills, bottom_target: float, yaw: float) -> Generator[None, None, float]:
+    """Compliant push towards a target below the seat, the tool pointing straight down at the insertion ``yaw``,
+    until the TCP stalls; returns the TCP height reached. (After the policy the commanded orientation may be
+    tilted: the push must not keep it.)"""
     robot = sk.robot
     robot.stop_motion()
     robot.set_stiffness(COMPLIANT_STIFFNESS)
     here = robot.tcp_pos()
-    robot.set_target_pos(np.array([here[0], here[1], bottom_target - 0.01]))
+    robot.set_target(np.array([here[0], here[1], bottom_target - 0.01]), yaw)
     robot.clear_feedforward()
     t_end = robot.time + PUSH_TIMEOUT_S
     last = float(here[2])
