@@ -41,6 +41,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 
+from pegboard.execution.cell import Cell  # noqa: E402
 from pegboard.execution.insertion.env import MALE_ID, PegInsertEnv  # noqa: E402
 from pegboard.execution.insertion.policy import InsertionPolicy  # noqa: E402
 from pegboard.execution.insertion.spaces import Envelope, unscale_wrench  # noqa: E402
@@ -53,11 +54,17 @@ STILL_DEG = 0.03
 PERCENTILES = (5, 25, 50, 75, 95)
 
 
+def episode_cell(env: PegInsertEnv) -> Cell:
+    """The running episode's simulated cell (the environment's simulator-side ``runtime``)."""
+    if env.runtime is None:
+        raise RuntimeError("diag_grasp_slip: no episode is running (reset the environment first)")
+    return env.runtime.cell
+
+
 def in_grasp(env: PegInsertEnv) -> tuple[float, float]:
     """(TCP height above the male's bottom in m, angle in degrees between the male's axis and the TCP's):
     simulator truth, for this diagnosis only."""
-    cell = env._ep.fixture.cell if env._ep else None  # noqa: SLF001 - diagnosis reads the truth on purpose
-    assert cell is not None
+    cell = episode_cell(env)
     t, p = cell.tcp_pos(), cell.part_pos(MALE_ID)
     tcp_axis = cell.tcp_rot()[:, 2]
     male_axis = cell.data.xmat[cell.parts[MALE_ID].body_id].reshape(3, 3)[:, 2]
@@ -68,8 +75,7 @@ def in_grasp(env: PegInsertEnv) -> tuple[float, float]:
 def moment_at_tcp(env: PegInsertEnv, mean_wrench: np.ndarray) -> float:
     """Horizontal moment (N m) about the TCP of a sensed mean wrench (force, torque at the sensor): the torque
     plus (sensor - TCP) x force, with the robot's kinematics."""
-    cell = env._ep.fixture.cell if env._ep else None  # noqa: SLF001
-    assert cell is not None
+    cell = episode_cell(env)
     lever = cell.data.site_xpos[cell.model.site("ft_site").id] - cell.tcp_pos()
     m = mean_wrench[3:] + np.cross(lever, mean_wrench[:3])
     return float(math.hypot(m[0], m[1]))
@@ -87,8 +93,7 @@ def offset_in_grasp(env: PegInsertEnv, offset_m: float) -> None:
     """Slide the held male ``offset_m`` along the pads (tool X, across the fingers' closing axis): a held part
     gripped off its centre, as a pick with a localization error leaves it. A disturbance of the simulated world
     for this diagnosis (the environment has no such option), applied after the reset's tare."""
-    cell = env._ep.fixture.cell if env._ep else None  # noqa: SLF001
-    assert cell is not None
+    cell = episode_cell(env)
     adr = cell.parts[MALE_ID].qpos_adr
     assert adr is not None
     cell.data.qpos[adr:adr + 3] += cell.tcp_rot()[:, 0] * offset_m
