@@ -155,3 +155,17 @@ def test_markdown_shows_table3_beside_the_papers_a2_row() -> None:
     paper = next(line for line in lines if line.startswith("| paper A2 |"))
     assert measured.count("|") == paper.count("|") == len(TABLE3_KEYS) + 2
     assert "| 37.26 | 99.37 | 1.16 |" in paper
+
+
+def test_a2_replays_a_scene_whose_recorded_run_hit_the_context_window(tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    # b100_i03's fifth attempt for one pair asks for more tokens than gemma's 2048-token window: the recorded run
+    # failed that attempt and went on, and the committed cache holds the refusal, so the replay scores the scene
+    # as the recorded run did instead of skipping it as a cache miss.
+    monkeypatch.setenv("PEGBOARD_LLM_CACHE_MODE", "replay")
+    monkeypatch.setenv("PEGBOARD_LLM_CACHE_DIR", str(tmp_path / "user-llm"))
+    scenes = [s for s in load_suite("bench100").scenes if s.id == "b100_i03"]
+    summary = run_bench("A2", scenes, "bench100", cache=StageCache(tmp_path / "cache"), work_dir=tmp_path / "w",
+                        out_dir=tmp_path / "o", progress=False)
+    assert summary["skipped"] == {} and summary["scenes"] == 1
+    assert summary["table2"]["success_rate_global"] == 100.0

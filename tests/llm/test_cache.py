@@ -7,7 +7,16 @@ from pathlib import Path
 
 import pytest
 
-from pegboard.llm import CachedBackend, CacheMissError, CacheMode, Completion, CompletionRequest, ResponseCache
+from pegboard.llm import (
+    CachedBackend,
+    CacheMissError,
+    CacheMode,
+    Completion,
+    CompletionRequest,
+    LLMError,
+    LLMRequestError,
+    ResponseCache,
+)
 
 
 def _completion(text: str = "hello") -> Completion:
@@ -76,3 +85,41 @@ def test_cached_backend_modes(tmp_path: Path, fake_backend) -> None:  # type: ig
     refreshed = refresh.complete("prompt", max_tokens=5)
     assert not refreshed.cached and refreshed.text != first.text
     assert llm.complete("prompt", max_tokens=5).text == refreshed.text
+
+
+class _RefusingBackend:
+    """A test fake: refuses every request as over its context window, counting calls."""
+
+    name, model = "fake", "fake-ctx"
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def complete(self, prompt: str, **_: object) -> Completion:
+        self.calls += 1
+        raise LLMRequestError("Requested tokens (2080) exceed context window of 2048")
+
+
+def test_a_refused_request_is_recorded_and_replays_as_the_same_error(tmp_path: Path) -> None:
+    inner = _RefusingBackend()
+    live = CachedBackend(inner, ResponseCache(tmp_path))  # type: ignore[arg-type]
+    with pytest.raises(LLMRequestError, match="context window"):
+        live.complete("a long prompt")
+    assert inner.calls == 1 and len(ResponseCache(tmp_path)) == 1
+    # Replay fails the same call the same way (an LLMError the caller handles as a failed attempt), never a
+    # cache miss that would skip the whole scene.
+    replay = CachedBackend(inner, ResponseCache(None, [tmp_path]), mode=CacheMode.REPLAY)  # type: ignore[arg-type]
+    with pytest.raises(LLMRequestError, match="context window") as caught:
+        replay.complete("a long prompt")
+    assert not isinstance(caught.value, CacheMissError) and isinstance(caught.value, LLMError)
+    assert inner.calls == 1
+    assert ResponseCache(tmp_path).get(CompletionRequest(prompt="a long prompt").key("fake", "fake-ctx")) is None
+    # Other backend errors are not deterministic refusals: nothing is recorded.
+    class Flaky(_RefusingBackend):
+        def complete(self, prompt: str, **_: object) -> Completion:
+            raise LLMError("HTTP 503")
+
+    flaky_dir = tmp_path / "flaky"
+    with pytest.raises(LLMError):
+        CachedBackend(Flaky(), ResponseCache(flaky_dir)).complete("p")  # type: ignore[arg-type]
+    assert len(ResponseCache(flaky_dir)) == 0

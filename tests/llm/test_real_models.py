@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from pegboard.llm import CachedBackend, ResponseCache
+from pegboard.llm import CachedBackend, LLMRequestError, ResponseCache
 from pegboard.llm.embedded import EmbeddedLlama, ensure_gemma_gguf
 from pegboard.llm.openai_compat import OpenAICompatible
 from pegboard.perception.standin import NoisyTruthPerception
@@ -53,6 +53,12 @@ def test_embedded_grammar_constrained_plan(model_path: Path) -> None:
     parsed = parse_plan(first.text, {"peg_1", "hole_1"})
     assert not parsed.fail, parsed.fail  # the grammar guarantees well-formed steps over the pair's parts
     assert first.prompt_tokens > 300 and 0 < first.completion_tokens <= 96 and first.backend == "embedded"
+
+
+def test_embedded_refuses_a_request_over_its_context_window_as_a_request_error(model_path: Path) -> None:
+    llm = EmbeddedLlama(model_path=model_path)
+    with pytest.raises(LLMRequestError, match="context window"):
+        llm.complete(KINDS_PROMPT * 6, max_tokens=160)
 
 
 def _free_port() -> int:

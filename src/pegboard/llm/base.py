@@ -31,6 +31,12 @@ class LLMTimeoutError(LLMError):
     """The backend did not answer within its timeout, after all retries."""
 
 
+class LLMRequestError(LLMError):
+    """The backend refused this request as given (the prompt plus the completion over the model's context
+    window): deterministic, so the same request fails the same way every time, and a response cache records
+    the refusal like a completion (a replay must fail the same call the recorded run failed)."""
+
+
 class CompletionRequest(BaseModel):
     """Everything that determines a completion: the cache key is derived from this plus backend and model."""
 

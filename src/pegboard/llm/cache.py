@@ -7,6 +7,11 @@ The prompt itself is not stored (only its digest is in the key), which keeps a c
 
 A cache may read from several directories (e.g. the committed bench100 cache shipped in the package, then a
 user cache) and writes to one.
+
+A request the backend refused as given (:class:`~pegboard.llm.base.LLMRequestError`: the prompt plus the
+completion over the context window) is recorded too, as an entry holding the error message instead of a
+completion: the refusal is deterministic, and without it a replay would miss a call that the recorded run made
+and failed, and skip a scene that the recorded run scored.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from pegboard.llm.base import (
     Completion,
     LLMBackend,
     LLMError,
+    LLMRequestError,
     LLMUnavailableError,
     make_request,
 )
@@ -64,12 +70,19 @@ class ResponseCache:
         return Path(key[:2]) / f"{key}{ENTRY_SUFFIX}"
 
     def get(self, key: str) -> Completion | None:
-        """The cached completion for ``key``, marked ``cached=True``, or None.
+        """The cached completion for ``key``, marked ``cached=True``, or None (also for a recorded refusal:
+        :meth:`lookup` tells the two apart).
 
         A corrupt entry (unreadable, not UTF-8, not JSON, over the input limits of :func:`pegboard.io.read_json`,
         not an object, another format version, or not a valid completion) is logged as a warning and counts as a
         miss; the next read directory is then tried.
         """
+        found = self.lookup(key)
+        return found if isinstance(found, Completion) else None
+
+    def lookup(self, key: str) -> Completion | LLMRequestError | None:
+        """The cached completion for ``key``, the recorded refusal of that request (an error to raise), or None
+        (see :meth:`get` for corrupt entries)."""
         for directory in self.read_dirs:
             path = directory / self._relpath(key)
             if not path.exists():
@@ -85,6 +98,8 @@ class ResponseCache:
             if raw.pop("v", None) != CACHE_FORMAT_VERSION:
                 logger.warning("ignoring cache entry %s: unknown format version", path)
                 continue
+            if set(raw) == {"error"} and isinstance(raw["error"], str):
+                return LLMRequestError(raw["error"])
             try:
                 return Completion.model_validate({**raw, "cached": True})
             except ValidationError as err:
@@ -98,6 +113,15 @@ class ResponseCache:
         if self.write_dir is None:
             raise LLMError("this response cache is read-only")
         data = {"v": CACHE_FORMAT_VERSION, **completion.model_dump(mode="json", exclude={"cached"})}
+        atomic_write_text(
+            self.write_dir / self._relpath(key), json.dumps(data, separators=(",", ":"), sort_keys=True) + "\n"
+        )
+
+    def put_refusal(self, key: str, error: LLMRequestError) -> None:
+        """Record that the backend refused the request ``key`` (atomic write, compact JSON)."""
+        if self.write_dir is None:
+            raise LLMError("this response cache is read-only")
+        data = {"v": CACHE_FORMAT_VERSION, "error": str(error)}
         atomic_write_text(
             self.write_dir / self._relpath(key), json.dumps(data, separators=(",", ":"), sort_keys=True) + "\n"
         )
@@ -152,7 +176,10 @@ class CachedBackend:
         )
         key = request.key(self.name, self.model)
         if self.mode is not CacheMode.REFRESH:
-            hit = self.cache.get(key)
+            hit = self.cache.lookup(key)
+            if isinstance(hit, LLMRequestError):
+                self.hits += 1
+                raise hit  # the recorded run's backend refused this very request
             if hit is not None:
                 self.hits += 1
                 return hit
@@ -162,10 +189,16 @@ class CachedBackend:
                 f"(run once without replay to fill the cache)"
             )
         self.misses += 1
-        completion = self.inner.complete(
-            prompt, json_schema=json_schema, grammar=grammar, max_tokens=max_tokens,
-            temperature=temperature, seed=seed, stop=stop,
-        )
-        if self.mode in (CacheMode.READ_WRITE, CacheMode.REFRESH) and self.cache.write_dir is not None:
+        store = self.mode in (CacheMode.READ_WRITE, CacheMode.REFRESH) and self.cache.write_dir is not None
+        try:
+            completion = self.inner.complete(
+                prompt, json_schema=json_schema, grammar=grammar, max_tokens=max_tokens,
+                temperature=temperature, seed=seed, stop=stop,
+            )
+        except LLMRequestError as err:
+            if store:
+                self.cache.put_refusal(key, err)
+            raise
+        if store:
             self.cache.put(key, completion)
         return completion

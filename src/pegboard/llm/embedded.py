@@ -17,7 +17,14 @@ from pathlib import Path
 from typing import Any
 
 from pegboard.io import user_cache_dir
-from pegboard.llm.base import DEFAULT_MAX_TOKENS, DEFAULT_TEMPERATURE, Completion, LLMError, LLMUnavailableError
+from pegboard.llm.base import (
+    DEFAULT_MAX_TOKENS,
+    DEFAULT_TEMPERATURE,
+    Completion,
+    LLMError,
+    LLMRequestError,
+    LLMUnavailableError,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -152,7 +159,9 @@ class EmbeddedLlama:
                 stop=list(stop),
                 grammar=compiled,
             )
-        except ValueError as err:  # e.g. "Requested tokens exceed context window"
+        except ValueError as err:
+            if "context window" in str(err):  # "Requested tokens (2080) exceed context window of 2048"
+                raise LLMRequestError(f"embedded backend: {err}") from err
             raise LLMError(f"embedded backend: {err}") from err
         latency = time.perf_counter() - started
         choice = out["choices"][0]
