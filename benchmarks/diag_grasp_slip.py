@@ -6,13 +6,17 @@ Usage::
     python benchmarks/diag_grasp_slip.py --episodes 60 --seed 1 --out benchmarks/results/grasp_slip.json
     python benchmarks/diag_grasp_slip.py --episodes 60 --seed 1 --depth-lead-mm 5 --out /tmp/slip_10N.json
     python benchmarks/diag_grasp_slip.py --episodes 60 --seed 1 --grasp-offset-mm 3 --out /tmp/slip_off3.json
+    python benchmarks/diag_grasp_slip.py --episodes 60 --seed 1 --male-shift-mm 3 --out /tmp/slip_shift3.json
 
 Runs the policy (``--policy-dir``, default the shipped one) for its environment's full decision budget on
 ``--episodes`` hand-offs drawn from ``--seed``: circle, hexagon and square pegs of every size, clearance 0.5, 1 or
 2 mm, XY error 0-4 mm in any direction, in-grasp tilt within +-2 degrees, friction 0.3-0.5 (inside the training
 curriculum's last stage, XY 0-8 mm and tilt 0-2 degrees; none of these is a reporting case). ``--grasp-offset-mm``
-also holds the male off its centre along the pads, which the environment never does (a pick after a localization
-error does). After every decision it reads, from the simulator's truth, how far the TCP has moved down the male
+also holds the male off its centre along the pads (the environment's ``grasp_offset_mm``, alternating sides: the
+female moves with it, so the XY error stays the male's own, as after a spiral capture with an off-centre grasp);
+``--male-shift-mm`` instead moves the male alone along the pads after the reset's tare, so that the shift also
+adds to the XY error (how this diagnosis held the male off-centre before the environment had the option).
+After every decision it reads, from the simulator's truth, how far the TCP has moved down the male
 (slip, mm) and how far the male has turned against the TCP's axis (in-grasp pivot, degrees); and, from the sensed
 F/T window the policy saw, the mean axial force, the mean torque magnitude at the sensor and the horizontal moment
 about the TCP (the sensor torque moved to the TCP with the robot's own kinematics). The report gives, per episode,
@@ -37,12 +41,11 @@ from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 
 from pegboard.execution.cell import Cell  # noqa: E402
-from pegboard.execution.insertion.env import MALE_ID, PegInsertEnv  # noqa: E402
+from pegboard.execution.insertion.env import MALE_ID, PegInsertEnv, grasp_state, offset_in_grasp  # noqa: E402
 from pegboard.execution.insertion.policy import InsertionPolicy  # noqa: E402
 from pegboard.execution.insertion.spaces import Envelope, unscale_wrench  # noqa: E402
 from pegboard.provenance import manifest  # noqa: E402
@@ -64,12 +67,8 @@ def episode_cell(env: PegInsertEnv) -> Cell:
 def in_grasp(env: PegInsertEnv) -> tuple[float, float]:
     """(TCP height above the male's bottom in m, angle in degrees between the male's axis and the TCP's):
     simulator truth, for this diagnosis only."""
-    cell = episode_cell(env)
-    t, p = cell.tcp_pos(), cell.part_pos(MALE_ID)
-    tcp_axis = cell.tcp_rot()[:, 2]
-    male_axis = cell.data.xmat[cell.parts[MALE_ID].body_id].reshape(3, 3)[:, 2]
-    angle = math.degrees(math.acos(min(1.0, abs(float(tcp_axis @ male_axis)))))
-    return float(t[2] - p[2]), angle
+    height_mm, angle = grasp_state(episode_cell(env), MALE_ID)
+    return height_mm / 1000.0, angle
 
 
 def moment_at_tcp(env: PegInsertEnv, mean_wrench: np.ndarray) -> float:
@@ -89,23 +88,12 @@ def draw_case(rng: np.random.Generator) -> dict[str, Any]:
             "friction": float(rng.uniform(0.3, 0.5))}
 
 
-def offset_in_grasp(env: PegInsertEnv, offset_m: float) -> None:
-    """Slide the held male ``offset_m`` along the pads (tool X, across the fingers' closing axis): a held part
-    gripped off its centre, as a pick with a localization error leaves it. A disturbance of the simulated world
-    for this diagnosis (the environment has no such option), applied after the reset's tare."""
-    cell = episode_cell(env)
-    adr = cell.parts[MALE_ID].qpos_adr
-    assert adr is not None
-    cell.data.qpos[adr:adr + 3] += cell.tcp_rot()[:, 0] * offset_m
-    mujoco.mj_forward(cell.model, cell.data)
-
-
 def run_episode(env: PegInsertEnv, policy: InsertionPolicy, case: dict[str, Any], seed: int,
-                grasp_offset_m: float = 0.0) -> tuple[dict[str, Any], list[dict[str, float]]]:
+                male_shift_mm: float = 0.0) -> tuple[dict[str, Any], list[dict[str, float]]]:
     """One episode to its end; returns its summary and one row per decision."""
     obs, _ = env.reset(seed=seed, options=case)
-    if grasp_offset_m:
-        offset_in_grasp(env, grasp_offset_m if seed % 2 == 0 else -grasp_offset_m)
+    if male_shift_mm:
+        offset_in_grasp(episode_cell(env), MALE_ID, male_shift_mm if seed % 2 == 0 else -male_shift_mm)
     h0, a0 = in_grasp(env)
     rows: list[dict[str, float]] = []
     done, info = False, dict[str, Any]()
@@ -146,7 +134,10 @@ def main() -> None:
     parser.add_argument("--depth-lead-mm", type=float, default=None,
                         help="cap the depth target's lead at this (the trained envelope's by default)")
     parser.add_argument("--grasp-offset-mm", type=float, default=0.0,
-                        help="hold the male this far off its centre along the pads (alternating sides)")
+                        help="hold the male this far off its centre along the pads, the female moved with it "
+                             "(alternating sides)")
+    parser.add_argument("--male-shift-mm", type=float, default=0.0,
+                        help="move the male alone this far along the pads after the tare (alternating sides)")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     if args.episodes < 1:
@@ -164,8 +155,10 @@ def main() -> None:
     with Progress() as progress:
         task = progress.add_task("episodes", total=args.episodes)
         for i in range(args.episodes):
-            summary, ep_rows = run_episode(env, policy, draw_case(rng), seed=i,
-                                           grasp_offset_m=args.grasp_offset_mm / 1000)
+            case = draw_case(rng)
+            if args.grasp_offset_mm:
+                case["grasp_offset_mm"] = args.grasp_offset_mm if i % 2 == 0 else -args.grasp_offset_mm
+            summary, ep_rows = run_episode(env, policy, case, seed=i, male_shift_mm=args.male_shift_mm)
             episodes.append(summary)
             rows.extend(ep_rows)
             progress.advance(task)
@@ -175,6 +168,7 @@ def main() -> None:
         "policy": str(policy.source),
         "envelope": dataclasses.asdict(envelope),
         "grasp_offset_mm": args.grasp_offset_mm,
+        "male_shift_mm": args.male_shift_mm,
         "episodes": len(episodes),
         "seated": sum(e["seated"] for e in episodes),
         "slip_over_2mm": sum(e["max_slip_mm"] > 2.0 for e in episodes),

@@ -19,6 +19,7 @@ import logging
 import math
 import os
 from collections.abc import Callable, Generator
+from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -60,6 +61,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("trial", help="a trials60 scene id, e.g. trial_i_mixed01")
     parser.add_argument("--insertion", choices=[m.value for m in InsertionMode], default="hybrid")
+    parser.add_argument("--policy-dir", type=Path, default=None, help="hybrid's policy (default: the shipped one)")
     args = parser.parse_args()
     trials = {t.scene.id: t for t in trial_suite(10)}
     if args.trial not in trials:
@@ -67,7 +69,8 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     for name in PHASES:
         setattr(insert_module, name, traced(name, getattr(insert_module, name)))
-    record, _ = run_trial(trials[args.trial], options=ExecuteOptions(insertion=InsertionMode(args.insertion)))
+    record, _ = run_trial(trials[args.trial], options=ExecuteOptions(insertion=InsertionMode(args.insertion),
+                                                                          policy_dir=args.policy_dir))
     print(record.result.model_dump_json())
 
 

@@ -947,6 +947,9 @@ def train_insertion(
         help="Stop after this many seconds of training in this call (checkpointed; call again to resume).",
         min=0)] = None,
     fresh: Annotated[bool, typer.Option("--fresh", help="Ignore an existing checkpoint and start over.")] = False,
+    recipe: Annotated[str, typer.Option(
+        help="Curriculum, reward and evaluation grid: 'shipped' (the shipped policy's run) or 'grasp' (the hybrid "
+             "skill's hand-offs, off-centre grasps, the reward's grasp terms; needs --out).")] = "shipped",
 ) -> None:
     """Train the fine-insertion policy with PPO on pegboard/PegInsert-v0 (curriculum over clearance, XY error and
     tilt) and evaluate it against pushing straight down on a held-out grid; reproduces the shipped policy.
@@ -956,18 +959,26 @@ def train_insertion(
     and only when the run has finished.
     """
     from pegboard.execution.insertion.policy import shipped_policy_dir
-    from pegboard.execution.insertion.training import DEFAULT_TOTAL_STEPS
+    from pegboard.execution.insertion.training import DEFAULT_TOTAL_STEPS, RECIPES
     from pegboard.execution.insertion.training import train_insertion as run_training
 
+    if recipe not in RECIPES:
+        raise InputError(f"--recipe {recipe!r}: not a training recipe; known: {sorted(RECIPES)}")
+    if recipe != "shipped" and out_dir is None:
+        # The shipped policy is the shipped recipe's run (a test checks); another recipe writes elsewhere.
+        raise InputError(f"--recipe {recipe}: needs --out (the shipped policy is the 'shipped' recipe's run)")
+    chosen = RECIPES[recipe]
     target = out_dir or shipped_policy_dir()
     _refuse_foreign_files(target, _INSERTION_FILES, "an insertion policy")
-    runs = _check_dir(run_dir or user_cache_dir() / "insertion" / f"run-seed{seed}", "--run-dir")
+    default_runs = f"run-seed{seed}" if recipe == "shipped" else f"run-{recipe}-seed{seed}"
+    runs = _check_dir(run_dir or user_cache_dir() / "insertion" / default_runs, "--run-dir")
     total = steps or DEFAULT_TOTAL_STEPS
     stopped: dict[str, Any] = {}
     try:
         with atomic_write_dir(target, replace=True) as tmp:
             result = run_training(tmp, seed=seed, total_steps=total, n_envs=envs, run_dir=runs,
-                                  resume=not fresh, wall_cap_s=wall_cap)
+                                  resume=not fresh, wall_cap_s=wall_cap, curriculum=chosen.curriculum,
+                                  weights=chosen.weights, eval_grid=chosen.eval_grid)
             if not result.finished:
                 stopped = {"finished": False, "stopped_by": result.stopped_by, "steps_done": result.steps_done,
                            "total_steps": total, "stage": result.stage, "run_dir": str(runs)}

@@ -4,12 +4,14 @@ real cell physics (seated, wedged, corrected, overloaded episodes; determinism; 
 from __future__ import annotations
 
 import ast
+import dataclasses
 import math
 import subprocess
 import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -213,7 +215,34 @@ def test_shaped_reward_terms() -> None:
     assert bad.total == pytest.approx(w.align - w.overload_penalty)
 
 
+def test_the_grasp_terms_count_only_slip_and_pivot_and_are_off_by_default() -> None:
+    zeros = {"depth_gain_mm": 0.0, "xy_error_mm": 0.0, "mean_wrench": np.zeros(6), "peak_wrench": np.zeros(6),
+             "seated": False, "overload": False}
+    assert shaped_reward(RewardWeights(), **zeros, grasp_slip_mm=3.0, grasp_pivot_deg=10.0).grasp == 0.0
+    w = RewardWeights(grasp_slip_per_mm=0.2, grasp_pivot_per_deg=0.1)
+    t = shaped_reward(w, **zeros, grasp_slip_mm=3.0, grasp_pivot_deg=10.0)
+    assert t.grasp == pytest.approx(-(0.2 * 3.0 + 0.1 * 10.0))
+    assert t.total == pytest.approx(t.align + t.grasp)
+    # A male that moved back up the fingers or straightened is not rewarded for it.
+    assert shaped_reward(w, **zeros, grasp_slip_mm=-2.0, grasp_pivot_deg=-1.0).grasp == 0.0
+
+
 # ------------------------------------------------------------------------------------------ cases
+def test_grasp_offsets_are_drawn_only_from_a_nonzero_range_and_leave_the_other_draws() -> None:
+    plain = CaseDistribution(xy_error_mm=(0.0, 8.0))
+    offset = CaseDistribution(xy_error_mm=(0.0, 8.0), grasp_offset_mm=(1.0, 3.0))
+    cases = [(plain.sample(np.random.default_rng(k)), offset.sample(np.random.default_rng(k))) for k in range(40)]
+    assert all(a.grasp_offset_mm == 0.0 for a, _ in cases)
+    assert all(1.0 <= abs(b.grasp_offset_mm) <= 3.0 for _, b in cases)
+    assert {math.copysign(1, b.grasp_offset_mm) for _, b in cases} == {-1, 1}
+    # The offset is drawn last: every other field is the one the distribution without it draws.
+    assert all(dataclasses.replace(b, grasp_offset_mm=0.0) == a for a, b in cases)
+    with pytest.raises(ValueError, match="grasp_offset_mm"):
+        InsertionCase(grasp_offset_mm=5.0)
+    with pytest.raises(ValueError, match="grasp_offset_mm"):
+        CaseDistribution(grasp_offset_mm=(0.0, 6.0))
+
+
 def test_case_options_are_validated() -> None:
     dist = CaseDistribution()
     rng = np.random.default_rng(0)
@@ -356,6 +385,37 @@ def test_different_truth_same_ft_gives_the_same_observation(env: PegInsertEnv) -
         trajectories.append((np.array(seen), info["xy_error_mm"]))
     np.testing.assert_array_equal(trajectories[0][0], trajectories[1][0])
     assert abs(trajectories[0][1] - trajectories[1][1]) > 1.0
+
+
+def test_an_offset_grasp_holds_the_male_off_the_tcp_axis_over_the_female(env: PegInsertEnv) -> None:
+    seen = {}
+    for off in (0.0, 3.0, -3.0):
+        _, info = env.reset(seed=2, options={**ALIGNED, "grasp_offset_mm": off})
+        cell = env.runtime.cell  # type: ignore[union-attr]
+        in_tool = cell.tcp_rot().T @ (cell.part_pos(MALE_ID) - cell.tcp_pos()) * 1000
+        seen[off] = in_tool
+        # Along the pads (tool X) by the offset; the female followed, so the male is still over its axis.
+        assert in_tool[0] == pytest.approx(off, abs=0.05) and abs(in_tool[1]) < 0.05
+        assert info["xy_error_mm"] == pytest.approx(0.0, abs=0.05) and info["case"]["grasp_offset_mm"] == off
+    assert seen[3.0][2] == pytest.approx(seen[0.0][2], abs=0.05)  # held at the same height
+
+
+def test_the_grasp_term_pays_for_a_male_slid_up_the_fingers(env: PegInsertEnv) -> None:
+    graspy = PegInsertEnv(max_steps=5, distribution=ONE_PAIR,
+                          weights=RewardWeights(grasp_slip_per_mm=0.2, grasp_pivot_per_deg=0.1))
+    _, info = graspy.reset(seed=4, options=ALIGNED)
+    still = graspy.step(np.zeros(7, dtype=np.float32))[4]
+    assert still["reward_terms"]["grasp"] == pytest.approx(0.0, abs=0.02)
+    cell = graspy.runtime.cell  # type: ignore[union-attr]
+    adr = cell.parts[MALE_ID].qpos_adr
+    cell.data.qpos[adr + 2] += 0.002  # the male 2 mm further up between the pads: the fingers slid down it
+    mujoco.mj_forward(cell.model, cell.data)
+    moved = graspy.step(np.zeros(7, dtype=np.float32))[4]
+    assert moved["grasp_height_mm"] == pytest.approx(info["grasp_height_mm"] - 2.0, abs=0.1)
+    assert moved["reward_terms"]["grasp"] == pytest.approx(-0.2 * 2.0, abs=0.05)
+    # The default weights (the shipped policy's reward) leave it out.
+    env.reset(seed=4, options=ALIGNED)
+    assert env.step(np.zeros(7, dtype=np.float32))[4]["reward_terms"]["grasp"] == 0.0
 
 
 def test_options_build_the_requested_clearance_and_friction(env: PegInsertEnv) -> None:

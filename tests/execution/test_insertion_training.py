@@ -27,11 +27,13 @@ from pegboard.execution.insertion.policy import (  # noqa: E402
     InsertionPolicy,
     PushStraightDown,
 )
+from pegboard.execution.insertion.reward import RewardWeights  # noqa: E402
 from pegboard.execution.insertion.spaces import OBS_DIM  # noqa: E402
 from pegboard.execution.insertion.training import (  # noqa: E402
     CHECKPOINT_FILE,
     CURVE_FILE,
     METRICS_FILE,
+    RECIPES,
     STATUS_FILE,
     Curriculum,
     CurriculumStage,
@@ -124,6 +126,34 @@ def test_curriculum_and_config_are_validated() -> None:
         Curriculum(stages=(CurriculumStage("a", (1.0,), (0.0, 1.0), step_budget=0),))
     with pytest.raises(ValueError, match="activation"):
         PPOConfig(activation="gelu")
+
+
+def test_a_recorded_curriculum_reads_back_and_one_written_before_the_grasp_offset_takes_its_default() -> None:
+    for recipe in RECIPES.values():
+        assert Curriculum.from_dict(json.loads(json.dumps(recipe.curriculum.as_dict()))) == recipe.curriculum
+    old = json.loads(json.dumps(Curriculum().as_dict()))
+    for stage in old["stages"]:
+        del stage["grasp_offset_mm"]
+    assert Curriculum.from_dict(old) == Curriculum()
+
+
+def test_the_grasp_recipe_trains_on_offset_grasps_with_the_grasp_terms() -> None:
+    grasp, shipped = RECIPES["grasp"], RECIPES["shipped"]
+    assert shipped.curriculum == Curriculum() and shipped.weights == RewardWeights() and shipped.eval_grid == EvalGrid()
+    last = grasp.curriculum.distribution(len(grasp.curriculum.stages) - 1)
+    assert last.grasp_offset_mm[1] > 0 and grasp.weights.grasp_slip_per_mm > 0 and grasp.weights.grasp_pivot_per_deg > 0
+    assert all(d == 0.0 for d in Curriculum().distribution(3).grasp_offset_mm)
+
+
+def test_an_eval_grid_with_offsets_adds_cells_and_leaves_the_default_grid_alone() -> None:
+    default = EvalGrid().cases()
+    assert [c.seed for c in default] == [eval_seed(k, 0) for k in range(len(default))]
+    assert all(c.grasp_offset_mm == 0.0 for c in default)
+    grid = EvalGrid(shapes=(PairShape.CIRCLE,), clearances_mm=(1.0,), xy_error_mm=(0.0,), tilt_deg=(0.0,),
+                    grasp_offset_mm=(0.0, 3.0))
+    cases = grid.cases()
+    assert [c.grasp_offset_mm for c in cases] == [0.0, 3.0] and cases[0].seed != cases[1].seed
+    assert cases[1].distribution().grasp_offset_mm == (3.0, 3.0)
 
 
 def test_seed_streams_are_fixed_and_disjoint() -> None:

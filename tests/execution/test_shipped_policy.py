@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from pegboard.execution.insertion.policy import (  # noqa: E402
     InsertionPolicy,
     shipped_policy_dir,
 )
+from pegboard.execution.insertion.reward import RewardWeights  # noqa: E402
 from pegboard.execution.insertion.spaces import OBS_DIM  # noqa: E402
 from pegboard.execution.insertion.training import (  # noqa: E402
     CURVE_FILE,
@@ -38,5 +40,7 @@ def test_the_shipped_policy_is_the_default_training_run_with_its_metrics_beside_
     assert config["training"]["seed"] == 0 and config["training"]["steps"] == DEFAULT_TOTAL_STEPS
     assert metrics["steps_done"] == DEFAULT_TOTAL_STEPS and metrics["n_envs"] == 2
     assert metrics["ppo"] == json.loads(json.dumps(PPOConfig().__dict__))
-    assert metrics["curriculum"] == json.loads(json.dumps(Curriculum().as_dict()))
+    # Read back (a field added since, the stages' grasp offset, takes its default of none).
+    assert Curriculum.from_dict(metrics["curriculum"]) == Curriculum()
+    assert metrics.get("reward", asdict(RewardWeights())) == asdict(RewardWeights())
     assert {"ppo", "push_down"} <= set(metrics["eval"]) and (directory / CURVE_FILE).is_file()

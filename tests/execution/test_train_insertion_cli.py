@@ -42,3 +42,11 @@ def test_a_capped_run_leaves_the_output_alone_and_checkpoints_for_the_next_call(
     assert (out / "policy.json").read_text() == '{"earlier": true}'  # not replaced by an unfinished run
     assert sorted(p.name for p in out.iterdir()) == ["policy.json"]
     assert (run / "checkpoint.pt").is_file()
+
+
+def test_an_unknown_recipe_or_another_recipe_without_out_is_refused(tmp_path: Path) -> None:
+    proc = _train("--recipe", "bogus", "--out", tmp_path / "o", "--run-dir", tmp_path / "run")
+    assert proc.returncode != 0 and "bogus" in proc.stderr + proc.stdout and "grasp" in proc.stderr + proc.stdout
+    proc = _train("--recipe", "grasp", "--run-dir", tmp_path / "run")
+    assert proc.returncode != 0 and "--out" in proc.stderr + proc.stdout
+    assert not (tmp_path / "run").exists() and not (tmp_path / "o").exists()

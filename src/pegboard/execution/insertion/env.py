@@ -15,6 +15,10 @@ opening with
 * a tilt: the male is tilted ``tilt_deg`` in the grasp, about the fingers' closing axis through its bottom
   centre (the way a captured male pivots between the pads);
 * a yaw error: the female is turned ``yaw_error_deg`` from the insertion yaw;
+* an in-grasp offset: the male is held ``grasp_offset_mm`` off its centre along the pads (tool X), as a pick
+  after a localization error leaves it, and the female is moved with it, so that the XY error stays the
+  male's own: the spiral captured the opening with the male, and the TCP is off the female's axis by the
+  offset (default 0: the male centred between the pads);
 * a friction coefficient (sliding) of the male and female geoms, for domain randomisation.
 
 Each decision step the policy's action (:mod:`pegboard.execution.insertion.spaces`) moves the controller's
@@ -92,6 +96,8 @@ TILT_GAP_ALLOWANCE_DEG = MAX_TILT_DEG
 MAX_XY_ERROR_MM = 10.0
 """Largest XY error an episode may ask for (the spiral search's radius)."""
 MAX_YAW_ERROR_DEG = 10.0
+MAX_GRASP_OFFSET_MM = 4.0
+"""Largest in-grasp offset along the pads an episode may ask for (the small pegs are 10 mm wide)."""
 FRICTION_RANGE = (0.05, 2.0)
 """Sliding friction coefficients an episode may ask for."""
 CLEARANCE_RANGE_MM = (0.1, 3.0)
@@ -153,11 +159,14 @@ class InsertionCase:
     yaw_error_deg: float = 0.0
     """Signed yaw of the female away from the insertion yaw."""
     friction: float = 0.4
+    grasp_offset_mm: float = 0.0
+    """Signed offset of the held male from the pads' centre along the pads (tool X); the female moves with it."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "shape", PairShape(self.shape))
         object.__setattr__(self, "size", _size(self.size))
-        for name in ("clearance_mm", "xy_error_mm", "xy_error_dir_deg", "tilt_deg", "yaw_error_deg", "friction"):
+        for name in ("clearance_mm", "xy_error_mm", "xy_error_dir_deg", "tilt_deg", "yaw_error_deg", "friction",
+                     "grasp_offset_mm"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
                 raise ValueError(f"insertion case: {name} must be a finite number, got {v!r}")
@@ -169,6 +178,8 @@ class InsertionCase:
             ("tilt_deg", abs(self.tilt_deg) <= MAX_TILT_DEG, f"within +-{MAX_TILT_DEG} degrees"),
             ("yaw_error_deg", abs(self.yaw_error_deg) <= MAX_YAW_ERROR_DEG, f"within +-{MAX_YAW_ERROR_DEG} degrees"),
             ("friction", FRICTION_RANGE[0] <= self.friction <= FRICTION_RANGE[1], f"in {list(FRICTION_RANGE)}"),
+            ("grasp_offset_mm", abs(self.grasp_offset_mm) <= MAX_GRASP_OFFSET_MM,
+             f"within +-{MAX_GRASP_OFFSET_MM} mm"),
         )
         for name, ok, bound in checks:
             if not ok:
@@ -186,8 +197,8 @@ class InsertionCase:
 class CaseDistribution:
     """What :meth:`PegInsertEnv.reset` samples episodes from: choices and (low, high) ranges.
 
-    Magnitudes are uniform in their range; the XY error's direction is uniform, and the tilt's and the yaw
-    error's signs are equally likely.
+    Magnitudes are uniform in their range; the XY error's direction is uniform, and the tilt's, the yaw
+    error's and the grasp offset's signs are equally likely.
     """
 
     shapes: tuple[PairShape, ...] = tuple(PairShape)
@@ -199,6 +210,9 @@ class CaseDistribution:
     yaw_error_deg: tuple[float, float] = (0.0, 2.0)
     friction: tuple[float, float] = (0.3, 0.5)
     """Around the parts' nominal 0.4 (plastic on aluminium)."""
+    grasp_offset_mm: tuple[float, float] = (0.0, 0.0)
+    """Magnitude of the in-grasp offset along the pads. Drawn only when the range is not (0, 0), so that a
+    distribution without offsets draws exactly the cases it drew before the offset existed."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "shapes", tuple(PairShape(s) for s in self.shapes))
@@ -206,7 +220,7 @@ class CaseDistribution:
         object.__setattr__(self, "clearances_mm", tuple(float(c) for c in self.clearances_mm))
         if not self.shapes or not self.sizes or not self.clearances_mm:
             raise ValueError("case distribution: shapes, sizes and clearances_mm must not be empty")
-        for name in ("xy_error_mm", "tilt_deg", "yaw_error_deg", "friction"):
+        for name in ("xy_error_mm", "tilt_deg", "yaw_error_deg", "friction", "grasp_offset_mm"):
             lo, hi = (float(v) for v in getattr(self, name))
             if not lo <= hi:
                 raise ValueError(f"case distribution: {name} must be a (low, high) range, got {(lo, hi)}")
@@ -215,7 +229,7 @@ class CaseDistribution:
         for clearance in self.clearances_mm:
             for i in (0, 1):
                 InsertionCase(self.shapes[0], self.sizes[0], clearance, self.xy_error_mm[i], 0.0, self.tilt_deg[i],
-                              self.yaw_error_deg[i], self.friction[i])
+                              self.yaw_error_deg[i], self.friction[i], self.grasp_offset_mm[i])
 
     def sample(self, rng: np.random.Generator, fixed: Mapping[str, object] | None = None) -> InsertionCase:
         """A case drawn from ``rng``; ``fixed`` sets any :class:`InsertionCase` field instead.
@@ -238,6 +252,9 @@ class CaseDistribution:
             "yaw_error_deg": float(rng.uniform(*self.yaw_error_deg)) * (1.0 if rng.random() < 0.5 else -1.0),
             "friction": float(rng.uniform(*self.friction)),
         }
+        if self.grasp_offset_mm != (0.0, 0.0):
+            drawn["grasp_offset_mm"] = (float(rng.uniform(*self.grasp_offset_mm))
+                                        * (1.0 if rng.random() < 0.5 else -1.0))
         drawn.update(fixed)
         return InsertionCase(**drawn)  # type: ignore[arg-type]
 
@@ -312,6 +329,26 @@ def tilt_in_grasp(cell: Cell, part_id: str, tilt_deg: float) -> None:
     cur = rotation_from_wxyz(cell.data.qpos[adr + 3:adr + 7])
     cell.data.qpos[adr + 3:adr + 7] = quat_wxyz(Rotation.from_rotvec(axis * math.radians(tilt_deg)) * cur)
     mujoco.mj_forward(cell.model, cell.data)
+
+
+def offset_in_grasp(cell: Cell, part_id: str, offset_mm: float) -> None:
+    """Slide the held part ``part_id`` by ``offset_mm`` along the pads (tool X, across the fingers' closing axis):
+    a disturbance of the simulated world (episode set-up, benchmarks), never a robot action."""
+    adr = cell.parts[part_id].qpos_adr
+    assert adr is not None
+    cell.data.qpos[adr:adr + 3] += cell.tcp_rot()[:, 0] * offset_mm * MM
+    mujoco.mj_forward(cell.model, cell.data)
+
+
+def grasp_state(cell: Cell, part_id: str) -> tuple[float, float]:
+    """Simulator truth of how the held part ``part_id`` sits in the grasp: (the TCP's height above the part's
+    bottom along the TCP's axis in mm, the angle between the part's axis and the TCP's in degrees). For the
+    reward and diagnoses only: no policy or skill input."""
+    rot = cell.tcp_rot()  # its Z axis points from the TCP along the tool, down at the part
+    height = float(rot[:, 2] @ (cell.part_pos(part_id) - cell.tcp_pos())) * 1000.0
+    male_axis = cell.data.xmat[cell.parts[part_id].body_id].reshape(3, 3)[:, 2]
+    angle = math.degrees(math.acos(min(1.0, abs(float(rot[:, 2] @ male_axis)))))
+    return height, angle
 
 
 def _insertion_yaw_rad(cell: Cell) -> float:
@@ -402,6 +439,8 @@ class _Episode:
     prev_z_m: float
     last_obs: np.ndarray
     t0_s: float
+    grasp0: tuple[float, float]
+    """:func:`grasp_state` at the hand-off (after the settle): the reward's in-grasp terms count from it."""
     steps: int = 0
     done: bool = False
     physics_steps: int = 0
@@ -478,12 +517,18 @@ class PegInsertEnv(gym.Env[np.ndarray, np.ndarray]):
         m, d = cell.model, cell.data
         mujoco.mj_resetData(m, d)
         mujoco.mj_setState(m, d, fx.snapshot, _STATE)
+        mujoco.mj_forward(m, d)  # the snapshot's TCP frame, for the offset's direction below
         err = case.xy_error_mm * MM
         a = math.radians(case.xy_error_dir_deg)
-        m.body_pos[fx.female_body] = fx.female_pos0 + np.array([err * math.cos(a), err * math.sin(a), 0.0])
+        # The female follows an in-grasp offset (module docstring): the XY error stays the male's own.
+        along_pads = cell.tcp_rot()[:, 0] * case.grasp_offset_mm * MM
+        m.body_pos[fx.female_body] = (fx.female_pos0 + np.array([err * math.cos(a), err * math.sin(a), 0.0])
+                                      + np.array([along_pads[0], along_pads[1], 0.0]))
         m.body_quat[fx.female_body] = yaw_quat(fx.female_yaw0_rad + math.radians(case.yaw_error_deg))
         m.geom_friction[fx.contact_geoms, 0] = case.friction
         mujoco.mj_forward(m, d)
+        if case.grasp_offset_mm:
+            offset_in_grasp(cell, MALE_ID, case.grasp_offset_mm)
         if case.tilt_deg:
             tilt_in_grasp(cell, MALE_ID, case.tilt_deg)
         rt = CellRuntime(cell, seed=noise_seed, safety_force_n=self.safety_force_n,
@@ -504,7 +549,8 @@ class PegInsertEnv(gym.Env[np.ndarray, np.ndarray]):
         obs = fuse_wrenches(samples)
         target = ToolTarget(fx.hand_off_pos, rotation_from_wxyz(fx.hand_off_quat), self.envelope)
         self._ep = _Episode(case=case, fixture=fx, runtime=rt, target=target,
-                            prev_z_m=float(cell.part_pos(MALE_ID)[2]), last_obs=obs, t0_s=cell.time)
+                            prev_z_m=float(cell.part_pos(MALE_ID)[2]), last_obs=obs, t0_s=cell.time,
+                            grasp0=grasp_state(cell, MALE_ID))
         return obs, {"case": case.as_dict(), **self._truth(fx)}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -548,7 +594,9 @@ class PegInsertEnv(gym.Env[np.ndarray, np.ndarray]):
         terms: RewardTerms = shaped_reward(
             self.weights, depth_gain_mm=(ep.prev_z_m - z) * 1000.0,
             xy_error_mm=float(truth.get("xy_error_mm", 0.0)), mean_wrench=w.mean(axis=0),
-            peak_wrench=np.abs(w).max(axis=0), seated=seated, overload=failure in ("overload", "diverged"))
+            peak_wrench=np.abs(w).max(axis=0), seated=seated, overload=failure in ("overload", "diverged"),
+            grasp_slip_mm=max(0.0, ep.grasp0[0] - truth["grasp_height_mm"]) if truth else 0.0,
+            grasp_pivot_deg=max(0.0, truth["grasp_angle_deg"] - ep.grasp0[1]) if truth else 0.0)
         ep.prev_z_m = z
         terminated = seated or bool(failure)
         truncated = not terminated and ep.steps >= self.max_steps
@@ -586,10 +634,13 @@ class PegInsertEnv(gym.Env[np.ndarray, np.ndarray]):
         cell = fx.cell
         male = cell.part_pos(MALE_ID)
         female = cell.part_pos(FEMALE_ID)
+        height, angle = grasp_state(cell, MALE_ID)
         return {
             "depth_mm": (fx.female_top_z_m - float(male[2])) * 1000.0,
             "xy_error_mm": float(np.hypot(*(male[:2] - female[:2]))) * 1000.0,
             "seated_fraction": float(fx.oracle.insert_fraction(MALE_ID, FEMALE_ID)),
             "tilt_deg": float(cell.part_tilt_deg(MALE_ID)),
+            "grasp_height_mm": height,
+            "grasp_angle_deg": angle,
         }
 

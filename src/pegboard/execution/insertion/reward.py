@@ -10,9 +10,17 @@ simulator's truth: privileged state, used only here, for training, never in the 
 use the same fused F/T window the observation is made of, in N and N m. The indicator is the seated verdict
 (the male's bottom within ``eps`` of the seat, over the opening).
 
-One term is not in the paper: ``overload_penalty``, paid once when the cell's F/T hard limit ends the
-episode. Without it, ending an episode on the safety stop would cut the remaining force penalties short and
-could look cheaper to the policy than a slow insertion. Set it to 0 for the paper's reward exactly.
+Two terms are not in the paper:
+
+* ``overload_penalty``, paid once when the cell's F/T hard limit ends the episode. Without it, ending an
+  episode on the safety stop would cut the remaining force penalties short and could look cheaper to the
+  policy than a slow insertion. Set it to 0 for the paper's reward exactly.
+* the grasp terms, ``grasp_slip_per_mm`` and ``grasp_pivot_per_deg``, paid every step for how far the
+  fingers have slid down the male and how far the male has turned in the grasp since the hand-off (both from
+  the simulator's truth, privileged like the depth and the alignment). A policy that presses a jammed male
+  until it moves in the fingers leaves a grasp from which no later skill recovers, and no wrist reading tells
+  the robot that it happened (``benchmarks/diag_grasp_slip.py``); only the reward can. Both are 0 by default
+  (the shipped policy was trained without them).
 """
 
 from __future__ import annotations
@@ -48,6 +56,10 @@ class RewardWeights:
     """eps of the seated indicator: the male's bottom within this of the seat."""
     overload_penalty: float = 5.0
     """Not in the paper (module docstring): paid when the F/T hard limit ends the episode."""
+    grasp_slip_per_mm: float = 0.0
+    """Not in the paper (module docstring): per step and mm the fingers have slid down the male."""
+    grasp_pivot_per_deg: float = 0.0
+    """Not in the paper (module docstring): per step and degree the male has turned in the grasp."""
 
 
 @dataclass(frozen=True)
@@ -59,11 +71,12 @@ class RewardTerms:
     force: float
     seated: float
     overload: float
+    grasp: float = 0.0
 
     @property
     def total(self) -> float:
         """Sum of the terms (penalties are negative)."""
-        return self.depth + self.align + self.force + self.seated + self.overload
+        return self.depth + self.align + self.force + self.seated + self.overload + self.grasp
 
     def as_dict(self) -> dict[str, float]:
         """Terms and total as a plain dict."""
@@ -71,12 +84,14 @@ class RewardTerms:
 
 
 def shaped_reward(weights: RewardWeights, *, depth_gain_mm: float, xy_error_mm: float, mean_wrench: np.ndarray,
-                  peak_wrench: np.ndarray, seated: bool, overload: bool) -> RewardTerms:
+                  peak_wrench: np.ndarray, seated: bool, overload: bool, grasp_slip_mm: float = 0.0,
+                  grasp_pivot_deg: float = 0.0) -> RewardTerms:
     """The shaped reward of one decision step.
 
     ``mean_wrench``/``peak_wrench`` are 6-D, in N and N m (the F/T window's mean and per-axis absolute peak);
     ``depth_gain_mm`` is ``z_{t-1} - z_t`` of the male's bottom, ``xy_error_mm`` its distance from the
-    female's axis (both privileged).
+    female's axis, ``grasp_slip_mm`` and ``grasp_pivot_deg`` how far the male has slid and turned in the grasp
+    since the hand-off (all privileged; the grasp terms count only when positive).
     """
     mean = np.asarray(mean_wrench, dtype=float)
     peak = np.asarray(peak_wrench, dtype=float)
@@ -92,4 +107,6 @@ def shaped_reward(weights: RewardWeights, *, depth_gain_mm: float, xy_error_mm: 
         force=-weights.force * penalty,
         seated=weights.seated if seated else 0.0,
         overload=-weights.overload_penalty if overload else 0.0,
+        grasp=-(weights.grasp_slip_per_mm * max(0.0, grasp_slip_mm)
+                + weights.grasp_pivot_per_deg * max(0.0, grasp_pivot_deg)),
     )

@@ -164,6 +164,8 @@ class CurriculumStage:
     """Advance after this many environment steps in the stage even below the success bar (None: never)."""
     advance_success_rate: float | None = None
     """This stage's success bar (None: the curriculum's)."""
+    grasp_offset_mm: tuple[float, float] = (0.0, 0.0)
+    """Magnitude of the male's in-grasp offset along the pads (:class:`CaseDistribution`)."""
 
 
 DEFAULT_STAGES = (
@@ -177,6 +179,20 @@ DEFAULT_STAGES = (
 )
 """From 2 mm clearance, at most 1 mm XY error and no tilt, to the issue's grid: 0.5-2 mm clearance, up to 8 mm
 XY error and 2 degrees of tilt."""
+
+GRASP_STAGES = (
+    CurriculumStage("c2_xy1", clearances_mm=(2.0,), xy_error_mm=(0.0, 1.0), step_budget=10_000),
+    CurriculumStage("c1-2_xy1.5_tilt0.5_off1.5", clearances_mm=(1.0, 2.0), xy_error_mm=(0.0, 1.5),
+                    tilt_deg=(0.0, 0.5), yaw_error_deg=(0.0, 1.0), grasp_offset_mm=(0.0, 1.5), step_budget=20_000),
+    CurriculumStage("c0.5-2_xy2_tilt1_off3", clearances_mm=(0.5, 1.0, 2.0), xy_error_mm=(0.0, 2.0),
+                    tilt_deg=(0.0, 1.0), yaw_error_deg=(0.0, 2.0), grasp_offset_mm=(0.0, 3.0), step_budget=25_000),
+    CurriculumStage("c0.5-2_xy3_tilt2_off4", clearances_mm=(0.5, 1.0, 2.0), xy_error_mm=(0.0, 3.0),
+                    tilt_deg=(0.0, 2.0), yaw_error_deg=(0.0, 2.0), grasp_offset_mm=(0.0, 4.0)),
+)
+"""The ``grasp`` recipe's curriculum (:data:`RECIPES`): the hand-offs the hybrid skill makes. The skill hands
+over at the spiral's depth drop, with the male already over the opening, so the XY error stops at 3 mm (the
+spiral searches the rest); instead the male is held up to 4 mm off its centre along the pads, as a pick after
+a localization error leaves it (trial_i_mixed01 handed over peg_2 3.3 mm off)."""
 
 
 def _json_fields(config: Any) -> dict[str, Any]:
@@ -223,11 +239,22 @@ class Curriculum:
         s = self.stages[index]
         return CaseDistribution(shapes=self.shapes, sizes=self.sizes, clearances_mm=s.clearances_mm,
                                 xy_error_mm=s.xy_error_mm, tilt_deg=s.tilt_deg, yaw_error_deg=s.yaw_error_deg,
-                                friction=self.friction)
+                                friction=self.friction, grasp_offset_mm=s.grasp_offset_mm)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-friendly fields (shapes and sizes by value)."""
         return _json_fields(self)
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, Any]) -> Curriculum:
+        """Inverse of :meth:`as_dict`; a field a recorded curriculum lacks (it was written before the field
+        existed) takes its default."""
+        def tup(v: Any) -> Any:
+            return tuple(v) if isinstance(v, list) else v
+
+        stages = tuple(CurriculumStage(**{k: tup(v) for k, v in st.items()}) for st in raw["stages"])
+        rest = {k: tup(v) for k, v in raw.items() if k != "stages"}
+        return cls(stages=stages, **rest)
 
 
 @dataclass(frozen=True)
@@ -245,6 +272,8 @@ class EvalGrid:
     tilt_deg: tuple[float, ...] = (0.0, 2.0)
     repeats: int = 1
     friction: float = 0.4
+    grasp_offset_mm: tuple[float, ...] = (0.0,)
+    """Magnitudes of the in-grasp offset (the seed draws the sign)."""
 
     def __post_init__(self) -> None:
         if self.repeats < 1:
@@ -259,10 +288,12 @@ class EvalGrid:
                 for clearance in self.clearances_mm:
                     for xy in self.xy_error_mm:
                         for tilt in self.tilt_deg:
-                            for rep in range(self.repeats):
-                                out.append(EvalCase(PairShape(shape), SizeClass(size), float(clearance), float(xy),
-                                                    float(tilt), self.friction, eval_seed(cell, rep)))
-                            cell += 1
+                            for offset in self.grasp_offset_mm:
+                                for rep in range(self.repeats):
+                                    out.append(EvalCase(PairShape(shape), SizeClass(size), float(clearance),
+                                                        float(xy), float(tilt), self.friction, eval_seed(cell, rep),
+                                                        float(offset)))
+                                cell += 1
         return out
 
     def as_dict(self) -> dict[str, Any]:
@@ -282,12 +313,37 @@ class EvalCase:
     """Magnitude; the seed draws the sign."""
     friction: float
     seed: int
+    grasp_offset_mm: float = 0.0
+    """Magnitude; the seed draws the sign."""
 
     def distribution(self) -> CaseDistribution:
-        """A distribution that can only give this case (up to the seed's direction and sign)."""
+        """A distribution that can only give this case (up to the seed's direction and signs)."""
         return CaseDistribution(shapes=(self.shape,), sizes=(self.size,), clearances_mm=(self.clearance_mm,),
                                 xy_error_mm=(self.xy_error_mm,) * 2, tilt_deg=(self.tilt_deg,) * 2,
-                                yaw_error_deg=(0.0, 0.0), friction=(self.friction,) * 2)
+                                yaw_error_deg=(0.0, 0.0), friction=(self.friction,) * 2,
+                                grasp_offset_mm=(self.grasp_offset_mm,) * 2)
+
+
+@dataclass(frozen=True)
+class InsertionRecipe:
+    """What a training run learns from, besides its seed and length: curriculum, reward and evaluation grid."""
+
+    curriculum: Curriculum
+    weights: RewardWeights
+    eval_grid: EvalGrid
+
+
+RECIPES: dict[str, InsertionRecipe] = {
+    "shipped": InsertionRecipe(Curriculum(), RewardWeights(), EvalGrid()),
+    "grasp": InsertionRecipe(
+        Curriculum(stages=GRASP_STAGES),
+        RewardWeights(grasp_slip_per_mm=0.2, grasp_pivot_per_deg=0.1),
+        EvalGrid(xy_error_mm=(0.0, 1.0, 2.0, 3.0), grasp_offset_mm=(0.0, 3.0))),
+}
+"""Named training recipes (``pegboard train insertion --recipe``). ``shipped`` is the shipped policy's run.
+``grasp`` trains for the hybrid skill's hand-offs (:data:`GRASP_STAGES`) with the reward's grasp terms
+(0.2 per mm of slip and 0.1 per degree of pivot in the grasp, per step: a male pivoted 5 degrees costs about
+what a 20 N mean force does) and is evaluated on off-centre grasps."""
 
 
 def rollout_seed(seed: int, rollout: int) -> int:
@@ -409,7 +465,8 @@ class CurriculumState:
 
 
 # ------------------------------------------------------------------------------------------------ helpers
-def _make_env(distribution: CaseDistribution, episode_steps: int, *, worker: bool) -> PegInsertEnv:
+def _make_env(distribution: CaseDistribution, episode_steps: int, weights: RewardWeights, *,
+              worker: bool) -> PegInsertEnv:
     """The training environment; in a worker process also one torch thread and no SIGINT (the trainer
     decides when workers stop: a terminal's Ctrl-C reaches the whole process group)."""
     if worker:
@@ -417,7 +474,7 @@ def _make_env(distribution: CaseDistribution, episode_steps: int, *, worker: boo
 
         torch.set_num_threads(1)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-    return PegInsertEnv(distribution=distribution, max_steps=episode_steps)
+    return PegInsertEnv(distribution=distribution, max_steps=episode_steps, weights=weights)
 
 
 @contextmanager
@@ -688,12 +745,16 @@ def _episode(env: PegInsertEnv, actor: InsertionActor, case: EvalCase) -> dict[s
         done = term or trunc
     forces = np.array([s.force_norm for s in rt.ft_log[n0:]]) if len(rt.ft_log) > n0 else np.zeros(1)
     c = env.case.as_dict() if env.case else {}
-    return {"shape": case.shape.value, "size": case.size.value, "clearance_mm": case.clearance_mm,
-            "xy_error_mm": case.xy_error_mm, "tilt_deg": case.tilt_deg, "seed": case.seed,
-            "xy_error_dir_deg": round(float(c.get("xy_error_dir_deg", math.nan)), 3),  # type: ignore[arg-type]
-            "seated": bool(info["seated"]), "failure": info["failure"], "steps": steps,
-            "sim_time_s": round(float(info["sim_time_s"]), 3), "depth_mm": round(float(info.get("depth_mm", 0)), 3),
-            "mean_force_n": round(float(forces.mean()), 3), "peak_force_n": round(float(forces.max()), 3)}
+    record = {"shape": case.shape.value, "size": case.size.value, "clearance_mm": case.clearance_mm,
+              "xy_error_mm": case.xy_error_mm, "tilt_deg": case.tilt_deg, "seed": case.seed,
+              "xy_error_dir_deg": round(float(c.get("xy_error_dir_deg", math.nan)), 3),  # type: ignore[arg-type]
+              "seated": bool(info["seated"]), "failure": info["failure"], "steps": steps,
+              "sim_time_s": round(float(info["sim_time_s"]), 3),
+              "depth_mm": round(float(info.get("depth_mm", 0)), 3),
+              "mean_force_n": round(float(forces.mean()), 3), "peak_force_n": round(float(forces.max()), 3)}
+    if case.grasp_offset_mm:  # signed, as drawn; absent from grids without offsets (records as before)
+        record["grasp_offset_mm"] = round(float(c.get("grasp_offset_mm", 0.0)), 3)  # type: ignore[arg-type]
+    return record
 
 
 def _evaluate_chunk(policy_dir: str | None, cases: Sequence[EvalCase], episode_steps: int,
@@ -770,7 +831,8 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 def _by_cell(records: Sequence[Mapping[str, Any]]) -> dict[str, float]:
     cells: dict[str, list[bool]] = {}
     for r in records:
-        cells.setdefault(f"c{r['clearance_mm']:g}_xy{r['xy_error_mm']:g}", []).append(bool(r["seated"]))
+        off = f"_off{abs(r['grasp_offset_mm']):g}" if r.get("grasp_offset_mm") else ""
+        cells.setdefault(f"c{r['clearance_mm']:g}_xy{r['xy_error_mm']:g}{off}", []).append(bool(r["seated"]))
     return {k: round(100.0 * sum(v) / len(v), 1) for k, v in cells.items()}
 
 
@@ -806,10 +868,11 @@ def plot_learning_curve(curve: Sequence[Mapping[str, Any]], stages: Sequence[Map
 
 
 # ------------------------------------------------------------------------------------------------ training
-def _fingerprint(seed: int, n_envs: int, curriculum: Curriculum, ppo: PPOConfig, episode_steps: int) -> dict[str, Any]:
+def _fingerprint(seed: int, n_envs: int, curriculum: Curriculum, ppo: PPOConfig, episode_steps: int,
+                 weights: RewardWeights) -> dict[str, Any]:
     """What a checkpoint must match to be resumed (everything that changes the trajectory)."""
     return {"seed": seed, "n_envs": n_envs, "curriculum": curriculum.as_dict(), "ppo": asdict(ppo),
-            "episode_steps": episode_steps, "reward": asdict(RewardWeights()), "env": _env_settings(episode_steps)}
+            "episode_steps": episode_steps, "reward": asdict(weights), "env": _env_settings(episode_steps)}
 
 
 def _load_checkpoint(path: Path, fingerprint: Mapping[str, Any]) -> dict[str, Any]:
@@ -841,7 +904,7 @@ def train_insertion(out_dir: Path, *, seed: int = 0, total_steps: int, n_envs: i
                     run_dir: Path | None = None, ppo: PPOConfig | None = None,
                     episode_steps: int = DEFAULT_EPISODE_STEPS, checkpoint_every: int = CHECKPOINT_EVERY_STEPS,
                     wall_cap_s: float | None = None, step_cap: int | None = None, eval_grid: EvalGrid | None = None,
-                    eval_workers: int | None = None) -> TrainResult:
+                    eval_workers: int | None = None, weights: RewardWeights | None = None) -> TrainResult:
     """Train (or resume) the insertion policy; see the module docstring.
 
     Args:
@@ -862,6 +925,7 @@ def train_insertion(out_dir: Path, *, seed: int = 0, total_steps: int, n_envs: i
         step_cap: stop once this many steps are done in total (a checkpoint, no final outputs).
         eval_grid: the final evaluation (default :class:`EvalGrid`).
         eval_workers: processes for the evaluation (default ``n_envs``).
+        weights: the reward's weights (default :class:`RewardWeights`).
 
     Raises:
         ValueError: bad arguments, or a checkpoint of other settings in ``run_dir`` (with ``resume``).
@@ -875,11 +939,12 @@ def train_insertion(out_dir: Path, *, seed: int = 0, total_steps: int, n_envs: i
     curriculum = curriculum or Curriculum()
     ppo = ppo or PPOConfig()
     eval_grid = eval_grid or EvalGrid()
+    weights = weights or RewardWeights()
     out_dir = Path(out_dir)
     run_dir = Path(run_dir) if run_dir is not None else out_dir / "run"
     out_dir.mkdir(parents=True, exist_ok=True)
     run_dir.mkdir(parents=True, exist_ok=True)
-    fingerprint = _fingerprint(seed, n_envs, curriculum, ppo, episode_steps)
+    fingerprint = _fingerprint(seed, n_envs, curriculum, ppo, episode_steps, weights)
     ckpt_path = run_dir / CHECKPOINT_FILE
     ckpt = _load_checkpoint(ckpt_path, fingerprint) if resume and ckpt_path.is_file() else None
     if ckpt is None and ckpt_path.is_file():
@@ -898,9 +963,10 @@ def train_insertion(out_dir: Path, *, seed: int = 0, total_steps: int, n_envs: i
         first = curriculum.distribution(state.index)
         base: DummyVecEnv | SubprocVecEnv
         if n_envs == 1:
-            base = DummyVecEnv([partial(_make_env, first, episode_steps, worker=False)])
+            base = DummyVecEnv([partial(_make_env, first, episode_steps, weights, worker=False)])
         else:
-            base = SubprocVecEnv([partial(_make_env, first, episode_steps, worker=True) for _ in range(n_envs)],
+            base = SubprocVecEnv([partial(_make_env, first, episode_steps, weights, worker=True)
+                                  for _ in range(n_envs)],
                                  start_method="forkserver")
         venv = VecNormalize(base, norm_obs=True, norm_reward=True, clip_obs=ppo.clip_obs,
                             clip_reward=ppo.clip_reward, gamma=ppo.gamma)
@@ -1012,6 +1078,7 @@ def train_insertion(out_dir: Path, *, seed: int = 0, total_steps: int, n_envs: i
         "torch_threads": 1,
         "ppo": asdict(ppo),
         "curriculum": curriculum.as_dict(),
+        "reward": asdict(weights),
         "stages": records,
         "policy_file_bytes": (out_dir / POLICY_FILE).stat().st_size,
         "eval": {
@@ -1053,7 +1120,10 @@ __all__ = [
     "CurriculumState",
     "EvalCase",
     "EvalGrid",
+    "GRASP_STAGES",
+    "InsertionRecipe",
     "PPOConfig",
+    "RECIPES",
     "TrainResult",
     "eval_seed",
     "evaluate_on_grid",
