@@ -192,7 +192,7 @@ GRASP_STAGES = (
 """The ``grasp`` recipe's curriculum (:data:`RECIPES`): the hand-offs the hybrid skill makes. The skill hands
 over at the spiral's depth drop, with the male already over the opening, so the XY error stops at 3 mm (the
 spiral searches the rest); instead the male is held up to 4 mm off its centre along the pads, as a pick after
-a localization error leaves it (trial_i_mixed01 handed over peg_2 3.3 mm off)."""
+a localization error of that size leaves it."""
 
 
 def _json_fields(config: Any) -> dict[str, Any]:
