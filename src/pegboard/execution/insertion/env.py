@@ -272,6 +272,8 @@ class _Fixture:
     contact_geoms: np.ndarray
     hand_off_pos: np.ndarray
     hand_off_quat: np.ndarray
+    pads_axis: np.ndarray
+    """The TCP's X axis in the snapshot (along the pads): the direction of an in-grasp offset."""
     full_depth_mm: float
     """Insertion depth from the female's top to its seat."""
     female_top_z_m: float
@@ -425,6 +427,7 @@ def _build_fixture(shape: PairShape, size: SizeClass, clearance_mm: float, stiff
         contact_geoms=np.array([*male.geom_ids, *female.geom_ids], dtype=int),
         hand_off_pos=rt.controller.target_pos.copy(),
         hand_off_quat=rt.controller.target_quat.copy(),
+        pads_axis=cell.tcp_rot()[:, 0].copy(),
         full_depth_mm=(female.geometry.height_m - female.geometry.seat_m) * 1000.0,
         female_top_z_m=female_top,
     )
@@ -517,11 +520,10 @@ class PegInsertEnv(gym.Env[np.ndarray, np.ndarray]):
         m, d = cell.model, cell.data
         mujoco.mj_resetData(m, d)
         mujoco.mj_setState(m, d, fx.snapshot, _STATE)
-        mujoco.mj_forward(m, d)  # the snapshot's TCP frame, for the offset's direction below
         err = case.xy_error_mm * MM
         a = math.radians(case.xy_error_dir_deg)
         # The female follows an in-grasp offset (module docstring): the XY error stays the male's own.
-        along_pads = cell.tcp_rot()[:, 0] * case.grasp_offset_mm * MM
+        along_pads = fx.pads_axis * case.grasp_offset_mm * MM
         m.body_pos[fx.female_body] = (fx.female_pos0 + np.array([err * math.cos(a), err * math.sin(a), 0.0])
                                       + np.array([along_pads[0], along_pads[1], 0.0]))
         m.body_quat[fx.female_body] = yaw_quat(fx.female_yaw0_rad + math.radians(case.yaw_error_deg))
