@@ -26,6 +26,6 @@ from pegboard.llm.registry import (
 __all__ = [
     "DEFAULT_MAX_TOKENS", "BackendSpec", "CacheMissError", "CacheMode", "CachedBackend", "Completion",
     "CompletionRequest", "LLMBackend", "LLMConfigError", "LLMError", "LLMRegistry", "LLMRequestError",
-    "LLMTimeoutError", "LLMUnavailableError", "ResponseCache", "default_registry", "load_config", "make_llm", "make_request",
-    "packaged_cache_dir", "resolve_backend",
+    "LLMTimeoutError", "LLMUnavailableError", "ResponseCache", "default_registry", "load_config", "make_llm",
+    "make_request", "packaged_cache_dir", "resolve_backend",
 ]
