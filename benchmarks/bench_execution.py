@@ -36,6 +36,7 @@ from pegboard.execution.interface import RobotInterface  # noqa: E402
 from pegboard.execution.oracle import SEATED_FRACTION, SimOracle  # noqa: E402
 from pegboard.execution.runtime import CellRuntime, drive  # noqa: E402
 from pegboard.execution.skills import Belief, Skills  # noqa: E402
+from pegboard.execution.skills.base import HandOff  # noqa: E402
 from pegboard.execution.skills.insert import InsertionMode  # noqa: E402
 from pegboard.execution.trials import run_trials, trial_suite  # noqa: E402
 from pegboard.execution.vision import WristCamera  # noqa: E402
@@ -136,6 +137,8 @@ def main() -> None:
     t.add_argument("--insertion", choices=[m.value for m in InsertionMode], default=InsertionMode.SPIRAL.value,
                    help="insert skill: spiral-only, or hybrid (spiral until capture, then the insertion policy)")
     t.add_argument("--policy-dir", type=Path, default=None, help="hybrid's policy (default: the shipped one)")
+    t.add_argument("--hand-off", choices=[h.value for h in HandOff], default=HandOff.DROP.value,
+                   help="where hybrid hands the male to the policy")
     s = sub.add_parser("spiral")
     s.add_argument("--clearances", type=float, nargs="+", default=[0.5, 1.0, 2.0])
     s.add_argument("--errors", type=float, nargs="+", default=[0.0, 2.0, 4.0, 6.0, 8.0])
@@ -148,12 +151,12 @@ def main() -> None:
     elif args.cmd == "trials":
         index, count = (int(v) for v in args.shard.split("/"))
         options = ExecuteOptions(repair=args.repair, insertion=InsertionMode(args.insertion),
-                                 policy_dir=args.policy_dir)
+                                 policy_dir=args.policy_dir, hand_off=HandOff(args.hand_off))
         report, _ = run_trials(trial_suite(args.per_subgroup, suite=args.suite), options=options, run_dir=args.run_dir,
                                shard=(index, count))
         report = report.model_copy(update={"repair": args.repair})
         out = {"manifest": manifest({"suite": args.suite, "per_subgroup": args.per_subgroup, "repair": args.repair,
-                                     "shard": args.shard, "insertion": args.insertion,
+                                     "shard": args.shard, "insertion": args.insertion, "hand_off": args.hand_off,
                                      "policy_dir": str(args.policy_dir) if args.policy_dir else None},
                                     {"execution": options.seed}),
                **report.model_dump(mode="json")}

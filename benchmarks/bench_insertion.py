@@ -12,6 +12,9 @@ drawn from the case's seed — and the registered insert skill runs, once per mo
 - ``push-down`` (with ``--with-push-down``): hybrid with :class:`PushStraightDown` as the actor, which shows
   how much of hybrid's result is the hand-over itself rather than the learned policy.
 
+``--hand-off lifted|confirmed`` moves hybrid's (and push-down's) hand-over (:class:`HandOff`); those rows are
+named ``hybrid-lifted`` / ``hybrid-confirmed``, so one ``.jsonl`` holds every variant beside the spiral rows.
+
 A case succeeds when the skill reports success and the simulator's truth has the male seated (the oracle is used
 for the verdict only). Measured per case: time to seat (simulated seconds of the insert skill), and the peak and
 mean F/T force norm over the skill's samples in contact (above :data:`CONTACT_N`). Each finished case is
@@ -45,6 +48,7 @@ from pegboard.execution.interface import RobotInterface
 from pegboard.execution.oracle import SEATED_FRACTION, SimOracle
 from pegboard.execution.runtime import TICK_S, CellRuntime, drive
 from pegboard.execution.skills import Belief, Skills
+from pegboard.execution.skills.base import HandOff
 from pegboard.execution.vision import WristCamera
 from pegboard.io import atomic_write_text
 from pegboard.model import SizeClass
@@ -77,8 +81,9 @@ def _drive_recording(rt: CellRuntime, gen: Generator[None, None, Any], timeout_s
 
 
 def run_case(shape: PairShape, size: SizeClass, clearance_mm: float, error_mm: float, tilt_deg: float,
-             seed: int, actor: InsertionActor | None) -> dict[str, Any]:
-    """One insert of one case with ``actor`` (None: spiral-only); see the module docstring."""
+             seed: int, actor: InsertionActor | None, hand_off: HandOff = HandOff.DROP) -> dict[str, Any]:
+    """One insert of one case with ``actor`` (None: spiral-only) handed the male at ``hand_off``; see the
+    module docstring."""
     scene, catalogue = insertion_scene(shape, size, clearance_mm)
     cell = build_cell(scene, check_reach=False, catalogue=catalogue)
     rt = CellRuntime(cell, seed=seed)
@@ -87,7 +92,7 @@ def run_case(shape: PairShape, size: SizeClass, clearance_mm: float, error_mm: f
         drive(rt, rt.wait(SETTLE_S))
         obs = oracle_observation(scene)
         sk = Skills(RobotInterface.for_cell(rt, camera, obs), Belief.from_observation(obs, believed_held(obs)),
-                    insertion_actor=actor)
+                    insertion_actor=actor, hand_off=hand_off)
         for gen in (sk.localize(FEMALE_ID), sk.localize(MALE_ID)):
             result = drive(rt, gen, timeout_s=60)
             if not result.ok:  # type: ignore[attr-defined]
@@ -148,11 +153,12 @@ def summarise(rows: Sequence[dict[str, Any]], modes: Sequence[str]) -> dict[str,
             "by_clearance": {str(c): _rate([r for r in rs if r["clearance_mm"] == c])
                              for c in sorted({r["clearance_mm"] for r in rs})},
         }
-    if "spiral" in by_mode and "hybrid" in by_mode:
+    hybrid = next((m for m in by_mode if m.startswith("hybrid")), None)
+    if "spiral" in by_mode and hybrid is not None:
         spiral = {r["case"]: r["success"] for r in by_mode["spiral"]}
-        out["hybrid_fails_where_spiral_passes"] = sorted(r["case"] for r in by_mode["hybrid"]
+        out["hybrid_fails_where_spiral_passes"] = sorted(r["case"] for r in by_mode[hybrid]
                                                          if not r["success"] and spiral.get(r["case"]))
-        out["hybrid_passes_where_spiral_fails"] = sorted(r["case"] for r in by_mode["hybrid"]
+        out["hybrid_passes_where_spiral_fails"] = sorted(r["case"] for r in by_mode[hybrid]
                                                          if r["success"] and spiral.get(r["case"]) is False)
     return out
 
@@ -172,6 +178,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tilts", nargs="+", type=float, default=[0.0, 1.0, 2.0])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0], help="seeds of the error directions")
     ap.add_argument("--policy-dir", type=Path, default=None, help="hybrid's policy (default: the shipped one)")
+    ap.add_argument("--hand-off", choices=[h.value for h in HandOff], default=HandOff.DROP.value,
+                    help="where hybrid (and push-down) hand over; other than drop, their rows are named "
+                         "hybrid-HAND_OFF (push-down-HAND_OFF)")
     ap.add_argument("--with-push-down", action="store_true", help="also hybrid with the push-down actor")
     ap.add_argument("--spiral-only", action="store_true", help="no hybrid row (no policy needed)")
     ap.add_argument("--limit", type=int, default=None, help="first N cases only")
@@ -193,15 +202,17 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)  # noqa: T201 - a benchmark's command line
         return 2
+    hand_off = HandOff(args.hand_off)
+    suffix = "" if hand_off is HandOff.DROP else f"-{hand_off.value}"
     actors: dict[str, InsertionActor | None] = {"spiral": None}
     if not args.spiral_only:
         try:
-            actors["hybrid"] = InsertionPolicy.load(args.policy_dir)
+            actors["hybrid" + suffix] = InsertionPolicy.load(args.policy_dir)
         except (FileNotFoundError, ValueError) as err:
             print(f"error: --policy-dir: {err}", file=sys.stderr)  # noqa: T201
             return 2
     if args.with_push_down:
-        actors["push-down"] = PushStraightDown()
+        actors["push-down" + suffix] = PushStraightDown()
     cases = list(itertools.product(shapes, sizes, args.clearances, args.errors, args.tilts, args.seeds))
     cases = cases[:args.limit] if args.limit else cases
     log = args.out.with_suffix(".jsonl")
@@ -219,7 +230,8 @@ def main(argv: list[str] | None = None) -> int:
                 if (case, mode) not in done and k % shard_count == shard_index:
                     row = {"case": case, "mode": mode, "shape": shape.value, "size": size.value,
                            "clearance_mm": clearance, "xy_error_mm": error, "tilt_deg": tilt, "seed": seed,
-                           **run_case(shape, size, clearance, error, tilt, seed, actor)}
+                           **run_case(shape, size, clearance, error, tilt, seed, actor,
+                                      HandOff.DROP if actor is None else hand_off)}
                     sink.write(json.dumps(row) + "\n")
                     sink.flush()
                     done[(case, mode)] = row

@@ -27,6 +27,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from pegboard.execution.executor import ExecuteOptions  # noqa: E402
 from pegboard.execution.skills import Skills  # noqa: E402
 from pegboard.execution.skills import insert as insert_module  # noqa: E402
+from pegboard.execution.skills.base import HandOff  # noqa: E402
 from pegboard.execution.skills.insert import InsertionMode  # noqa: E402
 from pegboard.execution.trials import run_trial, trial_suite  # noqa: E402
 
@@ -62,6 +63,7 @@ def main() -> None:
     parser.add_argument("trial", help="a trials60 scene id, e.g. trial_i_mixed01")
     parser.add_argument("--insertion", choices=[m.value for m in InsertionMode], default="hybrid")
     parser.add_argument("--policy-dir", type=Path, default=None, help="hybrid's policy (default: the shipped one)")
+    parser.add_argument("--hand-off", choices=[h.value for h in HandOff], default=HandOff.DROP.value)
     args = parser.parse_args()
     trials = {t.scene.id: t for t in trial_suite(10)}
     if args.trial not in trials:
@@ -70,7 +72,8 @@ def main() -> None:
     for name in PHASES:
         setattr(insert_module, name, traced(name, getattr(insert_module, name)))
     record, _ = run_trial(trials[args.trial], options=ExecuteOptions(insertion=InsertionMode(args.insertion),
-                                                                          policy_dir=args.policy_dir))
+                                                                          policy_dir=args.policy_dir,
+                                                                          hand_off=HandOff(args.hand_off)))
     print(record.result.model_dump_json())
 
 

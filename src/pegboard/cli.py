@@ -796,6 +796,10 @@ def execute(
                                                 "policy takes over).")] = "spiral",
     policy_dir: Annotated[Path | None, typer.Option(help="With --insertion hybrid: the policy directory "
                                                          "(default: the shipped policy).")] = None,
+    hand_off: Annotated[str, typer.Option(help="With --insertion hybrid: where the policy takes over: drop (at "
+                                               "the spiral's depth drop), lifted (the environment's free, tared "
+                                               "start above the contact) or confirmed (after the capture is "
+                                               "confirmed).")] = "drop",
 ) -> None:
     """Execute a global plan as a behaviour tree of force-aware skills in the simulated UR3 cell.
 
@@ -815,7 +819,7 @@ def execute(
         tmp_trace = stack.enter_context(atomic_output(trace, inputs=inputs)) if trace else None
         result = run_execute(scene_file, plan_file, video=tmp_video, trace=tmp_trace, seed=seed,
                              observation_file=observation, repair=repair, insertion=insertion,
-                             policy_dir=policy_dir)
+                             policy_dir=policy_dir, hand_off=hand_off)
     raise typer.Exit(0 if result.success else EXIT_NOT_EXECUTABLE)
 
 

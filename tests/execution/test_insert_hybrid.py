@@ -13,11 +13,14 @@ from pegboard.execution.cell import build_cell
 from pegboard.execution.executor import ExecuteOptions, believed_held, insertion_actor
 from pegboard.execution.insertion.policy import PushStraightDown
 from pegboard.execution.insertion.reward import RewardWeights
+from pegboard.execution.insertion.spaces import hand_off_gap_m, unscale_wrench
 from pegboard.execution.interface import RobotInterface
 from pegboard.execution.oracle import SEATED_FRACTION, SimOracle
 from pegboard.execution.runtime import CellRuntime, drive
 from pegboard.execution.skills import Belief, Skills
+from pegboard.execution.skills.base import HandOff
 from pegboard.execution.skills.insert import (
+    CAPTURE_CONFIRM_M,
     POLICY_MAX_STEPS,
     POLICY_SAMPLES_PER_STEP,
     POLICY_SEAT_TOLERANCE_M,
@@ -74,6 +77,49 @@ def test_hybrid_hands_over_after_a_spiral_capture_and_seats(scenes: SceneFactory
     assert oracle.insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
     # The actor decided from F/T alone: 12-D windows, and far fewer decisions than its budget.
     assert 1 <= len(actor.seen) < POLICY_MAX_STEPS and all(o.shape == (12,) for o in actor.seen)
+
+
+def _first_decision_gap(scene: Scene, hand_off: HandOff) -> tuple[float, RecordingActor, Skills]:
+    """Insert with a 3 mm localization error and a push-down actor handed the male at ``hand_off``; returns the
+    male's bottom above the female's top (truth, m) when the actor is first asked, the actor and the skills."""
+    actor = RecordingActor(np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]))
+    sk, rt, oracle = _held_peg(scene, actor)
+    sk.hand_off = hand_off
+    sk.belief.localized["hole_1"].x_m += 0.003  # the spiral must capture first
+    cell = rt.cell
+    gaps: list[float] = []
+    act = actor.act
+
+    def record_gap(obs: np.ndarray) -> np.ndarray:
+        if not gaps:
+            top = float(cell.part_pos("hole_1")[2]) + cell.parts["hole_1"].geometry.height_m
+            gaps.append(float(cell.part_pos("peg_1")[2]) - top)
+        return act(obs)
+
+    actor.act = record_gap  # type: ignore[method-assign]
+    result = drive(rt, sk.insert("peg_1", "hole_1"), timeout_s=80)
+    assert result.ok, result.cause
+    assert oracle.insert_fraction("peg_1", "hole_1") >= SEATED_FRACTION
+    return gaps[0], actor, sk
+
+
+def test_the_lifted_hand_off_is_the_environments_free_tared_start(scenes: SceneFactory) -> None:
+    # At the spiral's depth drop the male is pressed into the edge of the opening at the spiral's 10 N push. The
+    # lifted hand-off gives the actor what every training episode starts from: the male hanging free just above
+    # the female's top (the environment's hand-off gap), the sensor tared there.
+    gap, actor, sk = _first_decision_gap(scenes.peg(), HandOff.LIFTED)
+    assert 0.0 < gap <= hand_off_gap_m(sk.part("peg_1").footprint_radius_m) + 0.0005, gap
+    first_force_n = unscale_wrench(actor.seen[0][:6])[:3]
+    assert np.all(np.abs(first_force_n) < 1.0), first_force_n
+
+
+def test_the_drop_and_confirmed_hand_offs_give_the_actor_a_male_in_the_opening(scenes: SceneFactory) -> None:
+    # drop: at the depth drop, below the top by about the drop; confirmed: only once the male has sunk the
+    # confirmation depth under the spiral's push.
+    drop_gap, _, _ = _first_decision_gap(scenes.peg(), HandOff.DROP)
+    confirmed_gap, _, _ = _first_decision_gap(scenes.peg(), HandOff.CONFIRMED)
+    assert -CAPTURE_CONFIRM_M < drop_gap < 0.0, drop_gap
+    assert confirmed_gap <= -CAPTURE_CONFIRM_M + 0.0005, confirmed_gap
 
 
 def test_an_overload_interrupts_the_actor(scenes: SceneFactory) -> None:
@@ -140,6 +186,9 @@ def test_execute_refuses_an_unknown_mode_and_a_missing_policy(tmp_path: Path, ru
     code, output = run_cli(["execute", str(scene_file), str(plan_file), "--insertion", "hybrid",
                             "--policy-dir", str(tmp_path / "none")])
     assert code == 2 and "no insertion policy here" in output and output.count("\n") <= 3, output
+    code, output = run_cli(["execute", str(scene_file), str(plan_file), "--insertion", "hybrid",
+                            "--hand-off", "midway"])
+    assert code == 2 and "--hand-off midway" in output and "'midway' is not a valid HandOff" in output, output
 
 
 def test_the_push_after_the_policy_points_the_tool_straight_down_again(scenes: SceneFactory,

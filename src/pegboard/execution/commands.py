@@ -19,6 +19,7 @@ from pegboard.execution.bt import render_dot, render_text
 from pegboard.execution.cell import CELL_CAMERA, Cell
 from pegboard.execution.executor import ExecuteOptions, execute_plan, insertion_actor, tree_for
 from pegboard.execution.gl import new_renderer
+from pegboard.execution.skills.base import HandOff
 from pegboard.execution.skills.insert import InsertionMode
 from pegboard.io import InputError, load_model, write_model
 from pegboard.model import GlobalPlan, Observation, Scene
@@ -95,7 +96,8 @@ def load_observation(observation_file: Path | None, scene: Scene) -> Observation
 
 def run_execute(scene_file: Path, plan_file: Path, *, observation_file: Path | None = None, seed: int = 0,
                 video: Path | None = None, trace: Path | None = None, repair: bool = False,
-                insertion: str = "spiral", policy_dir: Path | None = None) -> ExecutionTrace:
+                insertion: str = "spiral", policy_dir: Path | None = None,
+                hand_off: str = "drop") -> ExecutionTrace:
     """Load, execute and (optionally) write the trace and video. Returns the trace.
 
     The robot side gets the Observation (``observation_file``, default: the oracle observation of the scene)
@@ -105,8 +107,12 @@ def run_execute(scene_file: Path, plan_file: Path, *, observation_file: Path | N
     plan = load_model(plan_file, GlobalPlan)
     observation = load_observation(observation_file, scene)
     try:
+        point = HandOff(hand_off)
+    except ValueError as err:
+        raise InputError(f"--hand-off {hand_off}: {err}") from None
+    try:
         options = ExecuteOptions(seed=seed, record_trace=trace is not None, repair=repair,
-                                 insertion=InsertionMode(insertion), policy_dir=policy_dir)
+                                 insertion=InsertionMode(insertion), policy_dir=policy_dir, hand_off=point)
         actor = insertion_actor(options)
     except (ValueError, FileNotFoundError) as err:  # an unknown mode, a missing or unusable policy directory
         raise InputError(f"--insertion {insertion}: {err}") from None
@@ -145,13 +151,14 @@ def print_trace(result: ExecutionTrace, console: Console) -> None:
 
 def execute(scene_file: Path, plan_file: Path, video: Path | None = None, trace: Path | None = None,
             seed: int = 0, observation_file: Path | None = None, repair: bool = False,
-            insertion: str = "spiral", policy_dir: Path | None = None) -> ExecutionTrace:
+            insertion: str = "spiral", policy_dir: Path | None = None, hand_off: str = "drop") -> ExecutionTrace:
     """Execute PLAN_FILE in the simulated cell built from SCENE_FILE; print the tree, outcomes and verdict.
 
     Returns the trace (typer ignores it; a caller can map ``trace.success`` to the exit status).
     """
     result = run_execute(scene_file, plan_file, observation_file=observation_file, seed=seed, video=video,
-                         trace=trace, repair=repair, insertion=insertion, policy_dir=policy_dir)
+                         trace=trace, repair=repair, insertion=insertion, policy_dir=policy_dir,
+                         hand_off=hand_off)
     print_trace(result, Console())
     return result
 

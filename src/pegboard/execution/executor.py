@@ -31,6 +31,7 @@ from pegboard.execution.interface import RobotInterface
 from pegboard.execution.oracle import SimOracle
 from pegboard.execution.runtime import TICK_S, CellRuntime, SimulationError
 from pegboard.execution.skills import Belief, Skills
+from pegboard.execution.skills.base import HandOff
 from pegboard.execution.skills.insert import InsertionMode
 from pegboard.execution.vision import WristCamera
 from pegboard.io import InputError
@@ -65,6 +66,8 @@ class ExecuteOptions:
     """What inserts once the opening is captured: the compliant push, or the shipped insertion policy."""
     policy_dir: Path | None = None
     """With hybrid insertion: the policy directory (default: the shipped policy)."""
+    hand_off: HandOff = HandOff.DROP
+    """With hybrid insertion: where insert hands the male to the policy."""
 
 
 FrameHook = Callable[[Cell, float], None]
@@ -143,7 +146,8 @@ def execute_plan(scene: Scene, observation: Observation, plan: GlobalPlan,
     camera = WristCamera(cell)
     robot = RobotInterface.for_cell(runtime, camera, observation, plan)
     skills = Skills(robot, Belief.from_observation(observation, believed_held(observation)),
-                    insertion_actor=actor if actor is not None else insertion_actor(options))
+                    insertion_actor=actor if actor is not None else insertion_actor(options),
+                    hand_off=options.hand_off)
     ctx = ExecutionContext.from_observation(observation, skills, repair=options.repair)
     reentries = MAX_REENTRIES if options.max_reentries is None else options.max_reentries
     root = compile_tree(plan, ctx, reentries)

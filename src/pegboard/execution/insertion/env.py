@@ -55,6 +55,9 @@ from pegboard.execution.geometry import MM, yaw_quat
 from pegboard.execution.insertion.reward import RewardTerms, RewardWeights, shaped_reward
 from pegboard.execution.insertion.spaces import (
     ACTION_DIM,
+    HAND_OFF_GAP_M,
+    HAND_OFF_SETTLE_S,
+    HAND_OFF_TILT_ALLOWANCE_DEG,
     INSERTION_STIFFNESS,
     MAX_FUSION_SAMPLES,
     OBS_DIM,
@@ -87,12 +90,8 @@ logger = logging.getLogger(__name__)
 
 FIXTURE_XY_M = (0.30, 0.0)
 """Where the female stands (well inside the UR3's reach, straight in front of the base)."""
-START_GAP_M = 0.001
-"""Gap between the male's bottom and the female's top at hand-off, plus :data:`TILT_GAP_ALLOWANCE_DEG`'s
-worth so that a tilted male's low edge clears the top too."""
-MAX_TILT_DEG = 5.0
-"""Largest in-grasp tilt an episode may ask for."""
-TILT_GAP_ALLOWANCE_DEG = MAX_TILT_DEG
+MAX_TILT_DEG = HAND_OFF_TILT_ALLOWANCE_DEG
+"""Largest in-grasp tilt an episode may ask for (the hand-off gap allows for it)."""
 MAX_XY_ERROR_MM = 10.0
 """Largest XY error an episode may ask for (the spiral search's radius)."""
 MAX_YAW_ERROR_DEG = 10.0
@@ -104,7 +103,7 @@ CLEARANCE_RANGE_MM = (0.1, 3.0)
 """Diametral clearances the environment builds (the issue's grid is 0.5, 1 and 2 mm)."""
 SETUP_SETTLE_S = 0.3
 """Simulated time the grasp settles at the hand-off pose before the snapshot is taken."""
-RESET_SETTLE_TICKS = 5
+RESET_SETTLE_TICKS = round(HAND_OFF_SETTLE_S / TICK_S)
 """F/T samples (10 ms each) the re-posed male settles in the grasp before the sensor is tared."""
 DEFAULT_SAMPLES_PER_STEP = 10
 """F/T samples per decision: 10 Hz decisions (the paper fuses up to 20)."""
@@ -383,10 +382,12 @@ def _build_fixture(shape: PairShape, size: SizeClass, clearance_mm: float, stiff
     male, female = cell.parts[MALE_ID], cell.parts[FEMALE_ID]
     assert male.qpos_adr is not None  # the held part is a free body (build_cell checks)
     female_top = float(d.xpos[female.body_id][2]) + female.geometry.height_m
-    allowance = male.entry.footprint_mm * MM / 2 * math.sin(math.radians(TILT_GAP_ALLOWANCE_DEG))
+    # hand_off_gap_m's two terms, added in this order so the hand-off pose is bit for bit the one the shipped
+    # policy was trained from.
+    allowance = male.entry.footprint_mm * MM / 2 * math.sin(math.radians(HAND_OFF_TILT_ALLOWANCE_DEG))
     yaw = _insertion_yaw_rad(cell)
     start = np.array([FIXTURE_XY_M[0], FIXTURE_XY_M[1],
-                      female_top + START_GAP_M + allowance + male.geometry.grasp_height_m])
+                      female_top + HAND_OFF_GAP_M + allowance + male.geometry.grasp_height_m])
     try:
         q = solve_ik(m, start, yaw, d.qpos[cell.arm_qpos].copy())
     except ReachError as err:

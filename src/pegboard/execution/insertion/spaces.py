@@ -74,6 +74,23 @@ INSERTION_STIFFNESS = (3000.0, 3000.0, 2000.0, 60.0, 60.0, 60.0)
 """Impedance stiffness (N/m x3, N m/rad x3) while the policy acts: the spiral search's lateral and rotational
 stiffness, and a z stiffness that turns the capped depth lead into a push of up to 16 N."""
 
+HAND_OFF_GAP_M = 0.001
+"""At hand-off the male's bottom hangs this far above the female's top (plus :func:`hand_off_gap_m`'s tilt
+allowance): free of contact, so the sensor is tared on the grasp's load alone."""
+HAND_OFF_TILT_ALLOWANCE_DEG = 5.0
+"""The gap also allows for a male tilted this much in the grasp (the environment's largest tilt), so that its
+low edge clears the top."""
+HAND_OFF_SETTLE_S = 0.05
+"""Time the male settles at the hand-off pose before the sensor is tared (5 F/T samples)."""
+
+
+def hand_off_gap_m(footprint_radius_m: float) -> float:
+    """Height of the male's bottom above the female's top at the policy's hand-off, for a male whose footprint
+    reaches ``footprint_radius_m`` from its axis. The environment starts every episode here and the hybrid
+    insert skill hands over here, so the policy's first observations mean the same in both."""
+    return HAND_OFF_GAP_M + footprint_radius_m * math.sin(math.radians(HAND_OFF_TILT_ALLOWANCE_DEG))
+
+
 MAX_FUSION_SAMPLES = 20
 """The paper fuses up to 20 control cycles' F/T samples per decision."""
 OBS_FORCE_SCALE_N = 60.0

@@ -122,6 +122,19 @@ class Belief:
         return cls(poses=poses, held=held)
 
 
+class HandOff(str, Enum):
+    """Where hybrid insertion hands the male to the policy (spiral-only has no hand-off)."""
+
+    DROP = "drop"
+    """At the spiral's depth drop, the male pressed into the edge of the opening under the spiral's push."""
+    LIFTED = "lifted"
+    """As the insertion environment starts its episodes: from the depth drop, lifted to the environment's gap
+    above the sensed contact plane, settled and tared."""
+    CONFIRMED = "confirmed"
+    """After spiral-only's capture confirmation: the male has kept sinking under the push to the confirmation
+    depth, i.e. it is in the opening (the paper's "once the peg is captured")."""
+
+
 @dataclass
 class Skills:
     """The skill library bound to one robot interface and belief (methods run the registered skills)."""
@@ -130,6 +143,8 @@ class Skills:
     belief: Belief
     insertion_actor: InsertionActor | None = None
     """The insertion policy insert hands over to at capture (hybrid insertion); None: spiral-only."""
+    hand_off: HandOff = HandOff.DROP
+    """With an insertion actor: where insert hands over to it."""
 
     # ------------------------------------------------------------------ perceived geometry
     def part(self, part_id: str) -> PerceivedPart:

@@ -12,8 +12,9 @@ resume the spiral where it stopped.
 
 Two insertion modes (:class:`InsertionMode`): ``spiral`` pushes compliantly once the opening is captured;
 ``hybrid`` (the paper's V-B) hands control to an insertion policy at capture instead (the ``Skills``'
-``insertion_actor``), which acts on the 12-D fusion of each decision's F/T samples and moves the commanded
-pose with the same action mapping the policy was trained with (:mod:`pegboard.execution.insertion.spaces`)
+``insertion_actor``) where the ``Skills``' ``hand_off`` says (:class:`HandOff`: at the spiral's depth drop, the
+default; lifted to the environment's free, tared start; or after spiral-only's capture confirmation), which
+acts on the 12-D fusion of each decision's F/T samples and moves the commanded pose with the same action mapping the policy was trained with (:mod:`pegboard.execution.insertion.spaces`)
 until the sensed depth reaches the seat; a policy that runs out of decisions short of the seat hands back to
 the compliant push before the capture is judged false, and after a false capture under the policy the rest of
 the insert runs spiral-only (``detail["policy_handbacks"]``). The F/T hard interrupt stays armed: an overload
@@ -33,10 +34,18 @@ from scipy.spatial.transform import Rotation
 from pegboard.execution.cell import SAFE_Z_M
 from pegboard.execution.control import COMPLIANT_STIFFNESS, FREE_STIFFNESS
 from pegboard.execution.insertion.policy import InsertionActor
-from pegboard.execution.insertion.spaces import INSERTION_STIFFNESS, ActionMapping, ToolTarget, fuse_wrenches
+from pegboard.execution.insertion.spaces import (
+    HAND_OFF_SETTLE_S,
+    INSERTION_STIFFNESS,
+    ActionMapping,
+    ToolTarget,
+    fuse_wrenches,
+    hand_off_gap_m,
+)
 from pegboard.execution.interface import MaskDetection, PerceivedPart
 from pegboard.execution.skills.base import (
     BelievedPose,
+    HandOff,
     SkillGen,
     Skills,
     failure,
@@ -103,6 +112,10 @@ POLICY_SAMPLES_PER_STEP = 10
 """F/T samples (10 ms each) per policy decision: the environment's ``samples_per_step`` (a test checks)."""
 POLICY_MAX_STEPS = 100
 """Decisions the policy gets before the attempt is judged: the environment's episode budget."""
+HAND_OFF_LIFT_TIMEOUT_S = 1.0
+"""Longest the lift to the policy's hand-off may take (it is 1-2 mm)."""
+HAND_OFF_TOLERANCE_M = 0.0002
+"""The lift to the hand-off ends once the TCP is this close below its target."""
 POLICY_SEAT_TOLERANCE_M = 0.001
 """The policy stops once the sensed depth is within this of the seat (the reward's seat tolerance)."""
 
@@ -304,7 +317,7 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
     actor = sk.insertion_actor
     if depth_in >= CAPTURE_DROP_M:
         # Went straight in: push (or hand to the policy) to full depth.
-        reached = yield from _seat(sk, actor, bottom_target, rim_z, full_depth, yaw, detail)
+        reached = yield from _seat(sk, actor, m, contact_z, bottom_target, rim_z, full_depth, yaw, detail)
         if robot.overload:
             return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
     else:
@@ -315,9 +328,10 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
         false_captures = 0
         policy = actor
         while True:
-            # Hybrid hands over at the depth drop itself (the policy is trained from pre-capture states with
-            # tilt and XY error); spiral-only first confirms that the male keeps sinking under its push.
-            captured, theta = yield from _spiral(sk, start[:2], contact_z, yaw, theta, confirm=policy is None)
+            # Spiral-only first confirms that the male keeps sinking under its push; hybrid hands over at the
+            # depth drop itself unless its hand-off is the confirmed capture (HandOff).
+            confirm = policy is None or sk.hand_off is HandOff.CONFIRMED
+            captured, theta = yield from _spiral(sk, start[:2], contact_z, yaw, theta, confirm=confirm)
             detail["spiral_radius_mm"] = SPIRAL_GROWTH_M_PER_RAD * theta * 1000
             if robot.overload:
                 return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
@@ -326,7 +340,7 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
                 yield from sk.move((here[0], here[1], top + 0.03 + m.geometry.grasp_height_m), yaw)
                 return failure(InsertFailure.SPIRAL_EXHAUSTED, "insert: spiral search found no opening within 10 mm",
                                **detail)
-            reached = yield from _seat(sk, policy, bottom_target, rim_z, full_depth, yaw, detail)
+            reached = yield from _seat(sk, policy, m, contact_z, bottom_target, rim_z, full_depth, yaw, detail)
             if robot.overload:
                 return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
             if rim_z - reached >= need:
@@ -351,13 +365,18 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
     return success(**detail)
 
 
-def _seat(sk: Skills, actor: InsertionActor | None, bottom_target: float, rim_z: float, full_depth: float,
-          yaw: float, detail: dict[str, float]) -> Generator[None, None, float]:
-    """From a capture to the seat: the compliant push, or the policy and, where the policy stops short of the
-    seat fraction without an overload (its decision budget ran out), the compliant push from where it
-    stopped (counted in ``detail["policy_fallback_pushes"]``). Returns the TCP height reached."""
+def _seat(sk: Skills, actor: InsertionActor | None, m: PerceivedPart, contact_z: float, bottom_target: float,
+          rim_z: float, full_depth: float, yaw: float, detail: dict[str, float]) -> Generator[None, None, float]:
+    """From a capture to the seat: the compliant push, or the policy from the skills' :class:`HandOff` and,
+    where the policy stops short of the seat fraction without an overload (its decision budget ran out), the
+    compliant push from where it stopped (counted in ``detail["policy_fallback_pushes"]``). Returns the TCP
+    height reached."""
     if actor is None:
         return (yield from _push(sk, bottom_target, yaw))
+    if sk.hand_off is HandOff.LIFTED:
+        yield from _lift_to_hand_off(sk, contact_z + hand_off_gap_m(m.footprint_radius_m), yaw)
+        if sk.robot.overload:
+            return float(sk.robot.tcp_pos()[2])
     reached = yield from _policy_insert(sk, actor, rim_z, full_depth)
     if sk.robot.overload or rim_z - reached >= SEATED_FRACTION * full_depth:
         return reached
@@ -390,6 +409,30 @@ def _push(sk: Skills, bottom_target: float, yaw: float) -> Generator[None, None,
         elif robot.time - stall_since > 0.3:
             break
     return float(robot.tcp_pos()[2])
+
+
+def _lift_to_hand_off(sk: Skills, z: float, yaw: float) -> Generator[None, None, None]:
+    """Bring the male to the policy's hand-off as the environment starts its episodes: lifted at the insertion
+    stiffness, the tool straight down at the insertion ``yaw``, to TCP height ``z`` (the male's bottom
+    :func:`~pegboard.execution.insertion.spaces.hand_off_gap_m` above the sensed contact plane), settled for
+    :data:`~pegboard.execution.insertion.spaces.HAND_OFF_SETTLE_S`, and the sensor tared there.
+
+    Why: at the spiral's depth drop the male is pressed into the edge of the opening under the spiral's push,
+    a loaded wrench no training episode starts from. From here the policy's first observations mean what they
+    meant in training, and the opening the spiral found lies within about a capture radius below. (A male that
+    went straight in on the approach sensed its contact inside the opening: the lift then only relieves the
+    approach's push.)"""
+    robot = sk.robot
+    robot.stop_motion()
+    robot.clear_feedforward()
+    robot.set_stiffness(INSERTION_STIFFNESS)
+    here = robot.tcp_pos()
+    robot.set_target(np.array([here[0], here[1], z]), yaw)
+    t_end = robot.time + HAND_OFF_LIFT_TIMEOUT_S
+    while robot.time < t_end and float(robot.tcp_pos()[2]) < z - HAND_OFF_TOLERANCE_M and not robot.overload:
+        yield
+    yield from robot.wait(HAND_OFF_SETTLE_S)
+    robot.tare()
 
 
 def _policy_insert(sk: Skills, actor: InsertionActor, rim_z: float, full_depth: float
