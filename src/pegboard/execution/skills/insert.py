@@ -14,8 +14,9 @@ Two insertion modes (:class:`InsertionMode`): ``spiral`` pushes compliantly once
 ``hybrid`` (the paper's V-B) hands control to an insertion policy at capture instead (the ``Skills``'
 ``insertion_actor``) where the ``Skills``' ``hand_off`` says (:class:`HandOff`: at the spiral's depth drop, the
 default; lifted to the environment's free, tared start; or after spiral-only's capture confirmation), which
-acts on the 12-D fusion of each decision's F/T samples and moves the commanded pose with the same action mapping the policy was trained with (:mod:`pegboard.execution.insertion.spaces`)
-until the sensed depth reaches the seat; a policy that runs out of decisions short of the seat hands back to
+acts on the 12-D fusion of each decision's F/T samples and moves the commanded pose with the same action
+mapping the policy was trained with (:mod:`pegboard.execution.insertion.spaces`) until the sensed depth
+reaches the seat; a policy that runs out of decisions short of the seat hands back to
 the compliant push before the capture is judged false, and after a false capture under the policy the rest of
 the insert runs spiral-only (``detail["policy_handbacks"]``). The F/T hard interrupt stays armed: an overload
 stops the policy within the sample that tripped it, like any other motion.
