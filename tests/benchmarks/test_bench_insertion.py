@@ -40,6 +40,13 @@ def test_summary_names_the_cases_one_mode_loses() -> None:
     assert s["hybrid"]["mean_peak_force_n"] < s["spiral"]["mean_peak_force_n"]
 
 
+def test_a_hand_off_variants_rows_are_compared_with_the_spiral_rows() -> None:
+    # --hand-off confirmed names its rows hybrid-confirmed, so they sit beside the spiral rows in one .jsonl
+    rows = [_row("a", "spiral", True), _row("a", "hybrid-confirmed", False), _row("b", "spiral", True)]
+    s = bench().summarise(rows, ["spiral", "hybrid-confirmed"])
+    assert s["hybrid_fails_where_spiral_passes"] == ["a"] and s["hybrid-confirmed"]["cases"] == 1
+
+
 def test_an_aligned_case_seats_and_the_run_resumes(tmp_path: Path) -> None:
     out = tmp_path / "grid.json"
     args = ["--clearances", "2", "--errors", "0", "--tilts", "0", "--shapes", "circle", "--spiral-only",
