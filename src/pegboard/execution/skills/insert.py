@@ -316,9 +316,11 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
     detail: dict[str, float] = {"contact_depth_mm": depth_in * 1000}
     need = SEATED_FRACTION * full_depth
     actor = sk.insertion_actor
+    # TCP height of HandOff.LIFTED: the male's bottom the environment's hand-off gap above the contact plane.
+    lift_z = contact_z + hand_off_gap_m(m.footprint_radius_m)
     if depth_in >= CAPTURE_DROP_M:
         # Went straight in: push (or hand to the policy) to full depth.
-        reached = yield from _seat(sk, actor, m, contact_z, bottom_target, rim_z, full_depth, yaw, detail)
+        reached = yield from _seat(sk, actor, lift_z, bottom_target, rim_z, full_depth, yaw, detail)
         if robot.overload:
             return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
     else:
@@ -341,7 +343,7 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
                 yield from sk.move((here[0], here[1], top + 0.03 + m.geometry.grasp_height_m), yaw)
                 return failure(InsertFailure.SPIRAL_EXHAUSTED, "insert: spiral search found no opening within 10 mm",
                                **detail)
-            reached = yield from _seat(sk, policy, m, contact_z, bottom_target, rim_z, full_depth, yaw, detail)
+            reached = yield from _seat(sk, policy, lift_z, bottom_target, rim_z, full_depth, yaw, detail)
             if robot.overload:
                 return failure(InsertFailure.OVERLOAD, robot.overload, **detail)
             if rim_z - reached >= need:
@@ -366,16 +368,16 @@ def _insert_contact(sk: Skills, m: PerceivedPart, f: PerceivedPart, start: np.nd
     return success(**detail)
 
 
-def _seat(sk: Skills, actor: InsertionActor | None, m: PerceivedPart, contact_z: float, bottom_target: float,
-          rim_z: float, full_depth: float, yaw: float, detail: dict[str, float]) -> Generator[None, None, float]:
-    """From a capture to the seat: the compliant push, or the policy from the skills' :class:`HandOff` and,
-    where the policy stops short of the seat fraction without an overload (its decision budget ran out), the
-    compliant push from where it stopped (counted in ``detail["policy_fallback_pushes"]``). Returns the TCP
-    height reached."""
+def _seat(sk: Skills, actor: InsertionActor | None, lift_z: float, bottom_target: float, rim_z: float,
+          full_depth: float, yaw: float, detail: dict[str, float]) -> Generator[None, None, float]:
+    """From a capture to the seat: the compliant push, or the policy from the skills' :class:`HandOff` (lifted:
+    from TCP height ``lift_z``) and, where the policy stops short of the seat fraction without an overload (its
+    decision budget ran out), the compliant push from where it stopped (counted in
+    ``detail["policy_fallback_pushes"]``). Returns the TCP height reached."""
     if actor is None:
         return (yield from _push(sk, bottom_target, yaw))
     if sk.hand_off is HandOff.LIFTED:
-        yield from _lift_to_hand_off(sk, contact_z + hand_off_gap_m(m.footprint_radius_m), yaw)
+        yield from _lift_to_hand_off(sk, lift_z, yaw)
         if sk.robot.overload:
             return float(sk.robot.tcp_pos()[2])
     reached = yield from _policy_insert(sk, actor, rim_z, full_depth)
