@@ -124,6 +124,11 @@ class Cell:
         """TCP position in the table frame (copy)."""
         return self.data.site_xpos[self.tcp_site].copy()
 
+    def base_axis_xy(self) -> tuple[float, float]:
+        """Table-plane position of the arm's base joint axis (vertical): the robot's own kinematic model."""
+        anchor = self.data.xanchor[self.model.dof_jntid[self.arm_dof[0]]]
+        return float(anchor[0]), float(anchor[1])
+
     def tcp_rot(self) -> np.ndarray:
         """TCP rotation matrix (copy)."""
         return self.data.site_xmat[self.tcp_site].reshape(3, 3).copy()

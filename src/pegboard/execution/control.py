@@ -117,7 +117,8 @@ def min_jerk(s: float) -> float:
 
 @dataclass(frozen=True)
 class Segment:
-    """A straight-line TCP move with minimum-jerk timing, yaw interpolated along the shorter way."""
+    """A TCP move with minimum-jerk timing, yaw interpolated along the shorter way: a straight line, or with
+    ``axis_xy`` set, an arc about the vertical axis through ``axis_xy`` (see :meth:`at`)."""
 
     start_pos: np.ndarray
     end_pos: np.ndarray
@@ -125,12 +126,28 @@ class Segment:
     end_yaw: float
     t0: float
     duration: float
+    axis_xy: tuple[float, float] | None = None
+    """Vertical axis of an arc move (the arm's base joint); ``None``: a straight line."""
 
     def at(self, t: float) -> tuple[np.ndarray, float]:
-        """Reference (position, yaw) at simulated time ``t``."""
+        """Reference (position, yaw) at simulated time ``t``.
+
+        An arc move interpolates the horizontal position in polar coordinates about ``axis_xy`` (radius and
+        bearing linear in the time scaling, the bearing the shorter way round) and the height linearly. Why: a
+        straight line between two far poses can pass close to the base axis, where the UR3's wrist crosses its
+        shoulder singularity and the Cartesian controller folds the arm into another joint branch (measured:
+        the arm then stretched into its elbow singularity and missed a grasp pose by 5.6 mm). An arc keeps the
+        radius between the two ends' radii, both reachable."""
         s = min_jerk((t - self.t0) / self.duration) if self.duration > 0 else 1.0
         dyaw = (self.end_yaw - self.start_yaw + math.pi) % (2 * math.pi) - math.pi
-        return self.start_pos + s * (self.end_pos - self.start_pos), self.start_yaw + s * dyaw
+        if self.axis_xy is None:
+            return self.start_pos + s * (self.end_pos - self.start_pos), self.start_yaw + s * dyaw
+        (r0, b0), (r1, b1) = _polar(self.start_pos, self.axis_xy), _polar(self.end_pos, self.axis_xy)
+        r = r0 + s * (r1 - r0)
+        b = b0 + s * ((b1 - b0 + math.pi) % (2 * math.pi) - math.pi)
+        z = self.start_pos[2] + s * (self.end_pos[2] - self.start_pos[2])
+        return (np.array([self.axis_xy[0] + r * math.cos(b), self.axis_xy[1] + r * math.sin(b), z]),
+                self.start_yaw + s * dyaw)
 
     def done(self, t: float) -> bool:
         """Whether the reference has reached its end."""
@@ -143,9 +160,25 @@ MAX_YAW_RATE_RAD_S = 1.0
 MIN_SEGMENT_S = 0.05
 
 
+def _polar(pos: np.ndarray, axis_xy: tuple[float, float]) -> tuple[float, float]:
+    """Radius and bearing of ``pos``'s horizontal position about the vertical axis through ``axis_xy``."""
+    dx, dy = float(pos[0]) - axis_xy[0], float(pos[1]) - axis_xy[1]
+    return math.hypot(dx, dy), math.atan2(dy, dx)
+
+
+def path_length(start: np.ndarray, end: np.ndarray, axis_xy: tuple[float, float] | None = None) -> float:
+    """Length of a :class:`Segment`'s path: the straight distance, or for an arc about ``axis_xy`` the length of
+    its helix-like curve (radius, bearing and height linear in one parameter), by the mean radius."""
+    if axis_xy is None:
+        return float(np.linalg.norm(np.asarray(end) - np.asarray(start)))
+    (r0, b0), (r1, b1) = _polar(start, axis_xy), _polar(end, axis_xy)
+    db = abs((b1 - b0 + math.pi) % (2 * math.pi) - math.pi)
+    return math.sqrt((0.5 * (r0 + r1) * db) ** 2 + (r1 - r0) ** 2 + (float(end[2]) - float(start[2])) ** 2)
+
+
 def segment_duration(start: np.ndarray, end: np.ndarray, yaw0: float, yaw1: float,
-                     speed_m_s: float = MAX_SPEED_M_S) -> float:
-    """A duration that keeps peak linear speed and yaw rate under their limits."""
-    dist = float(np.linalg.norm(np.asarray(end) - np.asarray(start)))
+                     speed_m_s: float = MAX_SPEED_M_S, axis_xy: tuple[float, float] | None = None) -> float:
+    """A duration that keeps peak linear speed and yaw rate under their limits (``axis_xy``: an arc move)."""
+    dist = path_length(start, end, axis_xy)
     dyaw = abs((yaw1 - yaw0 + math.pi) % (2 * math.pi) - math.pi)
     return max(MIN_SEGMENT_S, 1.875 * dist / speed_m_s, 1.875 * dyaw / MAX_YAW_RATE_RAD_S)

@@ -261,9 +261,10 @@ class RobotInterface:
 
     # ------------------------------------------------------------------ motion
     def move(self, pos: np.ndarray, yaw: float, *, speed_m_s: float | None = None,
-             settle: bool = True) -> Generator[None, None, bool]:
-        """Straight-line TCP motion (yields once per tick); False if a safety stop interrupted it."""
-        return self._runtime.move(pos, yaw, speed_m_s=speed_m_s, settle=settle)
+             settle: bool = True, around_base: bool = False) -> Generator[None, None, bool]:
+        """TCP motion, a straight line or (``around_base``) an arc about the arm's base axis (yields once per
+        tick); False if a safety stop interrupted it."""
+        return self._runtime.move(pos, yaw, speed_m_s=speed_m_s, settle=settle, around_base=around_base)
 
     def wait(self, seconds: float) -> Generator[None, None, None]:
         """Hold the current references for ``seconds`` of simulated time."""

@@ -196,16 +196,18 @@ class CellRuntime:
 
     # ----------------------------------------------------------------- motion
     def move(self, pos: np.ndarray, yaw: float, *, speed_m_s: float | None = None,
-             settle: bool = True) -> Generator[None, None, bool]:
-        """Move the TCP in a straight line to ``pos``/``yaw``; yields once per tick.
+             settle: bool = True, around_base: bool = False) -> Generator[None, None, bool]:
+        """Move the TCP to ``pos``/``yaw`` in a straight line, or with ``around_base`` along an arc about the arm's
+        base axis (:class:`~pegboard.execution.control.Segment`); yields once per tick.
 
         Returns False if a safety stop interrupted the move.
         """
         start = self.controller.target_pos.copy()
         yaw0 = _yaw_of_quat(self.controller.target_quat)
         kw = {} if speed_m_s is None else {"speed_m_s": speed_m_s}
-        dur = segment_duration(start, pos, yaw0, yaw, **kw)
-        self.segment = Segment(start, np.asarray(pos, dtype=float), yaw0, yaw, self.cell.time, dur)
+        axis = self.cell.base_axis_xy() if around_base else None
+        dur = segment_duration(start, pos, yaw0, yaw, axis_xy=axis, **kw)
+        self.segment = Segment(start, np.asarray(pos, dtype=float), yaw0, yaw, self.cell.time, dur, axis)
         while not self.segment.done(self.cell.time):
             if self.overload:
                 return False

@@ -48,7 +48,7 @@ def align(sk: Skills, female_id: str) -> SkillGen:
     sk.belief.insert_yaw_deg[female_id] = goal
     yaw = insert_yaw(sk, sk.part(held), female_id)
     here = sk.robot.tcp_pos()
-    cause = yield from sk.move((loc.x_m, loc.y_m, max(here[2], SAFE_Z_M)), yaw)
+    cause = yield from sk.move((loc.x_m, loc.y_m, max(here[2], SAFE_Z_M)), yaw, around_base=True)
     if cause:
         return failure(motion_code(cause, AlignFailure.MOTION, AlignFailure.DROPPED), cause)
     held_yaw_deg = math.degrees(sk.current_yaw()) + sk.belief.held_offset_deg

@@ -203,10 +203,11 @@ class Skills:
         return self.robot.finger_opening_m() > 0.002 and self.robot.gripper_closing()
 
     def move(self, pos: np.ndarray | tuple[float, ...], yaw: float, speed: float | None = None,
-             guard: bool = True) -> Generator[None, None, str | None]:
-        """Move with the drop guard armed while holding; returns a failure cause or None."""
+             guard: bool = True, around_base: bool = False) -> Generator[None, None, str | None]:
+        """Move with the drop guard armed while holding (``around_base``: along an arc about the arm's base axis,
+        for travel between far poses); returns a failure cause or None."""
         holding = self.belief.held is not None and guard
-        gen = self.robot.move(np.asarray(pos, dtype=float), yaw, speed_m_s=speed)
+        gen = self.robot.move(np.asarray(pos, dtype=float), yaw, speed_m_s=speed, around_base=around_base)
         try:
             while True:
                 next(gen)
@@ -233,14 +234,15 @@ class Skills:
         self.belief.localized.pop(held, None)
 
     def transit(self, target: np.ndarray, yaw: float) -> Generator[None, None, str | None]:
-        """Lift to the safe plane, travel, descend: the safe motion layer between two poses."""
+        """Lift to the safe plane, travel, descend: the safe motion layer between two poses. The travel is an arc
+        about the arm's base axis, so it never passes close to that axis (the shoulder singularity)."""
         here = self.robot.tcp_pos()
         safe = max(SAFE_Z_M, float(target[2]))
         if here[2] < safe - 0.005:
             cause = yield from self.move((here[0], here[1], safe), self.current_yaw())
             if cause:
                 return cause
-        cause = yield from self.move((target[0], target[1], safe), yaw)
+        cause = yield from self.move((target[0], target[1], safe), yaw, around_base=True)
         if cause:
             return cause
         if safe > target[2] + 0.001:

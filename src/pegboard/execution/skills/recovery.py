@@ -41,7 +41,7 @@ def recover(sk: Skills) -> SkillGen:
     cause = yield from sk.move((here[0], here[1], max(SAFE_Z_M, here[2] + 0.02)), sk.current_yaw(), guard=False)
     if cause:
         return failure(RecoveryFailure.MOTION, f"recovery: {cause}")
-    cause = yield from sk.move(OBSERVATION_TCP_M, sk.current_yaw(), guard=False)
+    cause = yield from sk.move(OBSERVATION_TCP_M, sk.current_yaw(), guard=False, around_base=True)
     if cause:
         return failure(RecoveryFailure.MOTION, f"recovery: {cause}")
     if not robot.object_detected():
