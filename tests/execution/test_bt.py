@@ -150,9 +150,10 @@ def test_ft_overload_from_a_collision_stops_the_skill_and_recovers(scenes: Scene
 
 def test_jam_under_a_lowered_threshold_latches_the_stop_and_gives_up(scenes: SceneFactory) -> None:
     # The latch path on a sustained contact (not a spike): the peg lands on the rim of a hole turned beyond
-    # the clearance, and a threshold below the push force stops every attempt.
+    # the clearance, and a threshold below the push force (10 N) stops every attempt. (It must stay above the
+    # grasp's transient: the fingers closing on this peg read 8.2 N once.)
     scene = scenes.peg(Shape.SQUARE, SizeClass.L, hole_yaw=JAM_YAW_DEG)
-    trace = _run(scene, None, ExecuteOptions(safety_force_n=8.0, max_reentries=1))
+    trace = _run(scene, None, ExecuteOptions(safety_force_n=9.0, max_reentries=1))
     assert not trace.success
     insert = next(s for s in trace.steps if s.action == "insert")
     assert insert.status.value == "failure" and "F/T limit" in (insert.cause or "")
