@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import mujoco
 import numpy as np
@@ -109,6 +110,11 @@ class ImpedanceController:
         return np.clip(tau, -np.array(UR3_TORQUE_LIMIT_NM), np.array(UR3_TORQUE_LIMIT_NM))
 
 
+def shorter_turn(delta_rad: float) -> float:
+    """``delta_rad`` wrapped to [-pi, pi): the same turn taken the shorter way round."""
+    return (delta_rad + math.pi) % (2 * math.pi) - math.pi
+
+
 def min_jerk(s: float) -> float:
     """Minimum-jerk time scaling of normalised time ``s`` in [0, 1]."""
     s = min(max(s, 0.0), 1.0)
@@ -139,15 +145,21 @@ class Segment:
         the arm then stretched into its elbow singularity and missed a grasp pose by 5.6 mm). An arc keeps the
         radius between the two ends' radii, both reachable."""
         s = min_jerk((t - self.t0) / self.duration) if self.duration > 0 else 1.0
-        dyaw = (self.end_yaw - self.start_yaw + math.pi) % (2 * math.pi) - math.pi
+        dyaw = shorter_turn(self.end_yaw - self.start_yaw)
         if self.axis_xy is None:
             return self.start_pos + s * (self.end_pos - self.start_pos), self.start_yaw + s * dyaw
-        (r0, b0), (r1, b1) = _polar(self.start_pos, self.axis_xy), _polar(self.end_pos, self.axis_xy)
+        (r0, b0), (r1, b1) = self._polar_ends
         r = r0 + s * (r1 - r0)
-        b = b0 + s * ((b1 - b0 + math.pi) % (2 * math.pi) - math.pi)
+        b = b0 + s * shorter_turn(b1 - b0)
         z = self.start_pos[2] + s * (self.end_pos[2] - self.start_pos[2])
         return (np.array([self.axis_xy[0] + r * math.cos(b), self.axis_xy[1] + r * math.sin(b), z]),
                 self.start_yaw + s * dyaw)
+
+    @cached_property
+    def _polar_ends(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """(radius, bearing) of both ends about ``axis_xy``, computed once: :meth:`at` runs every control cycle."""
+        assert self.axis_xy is not None
+        return _polar(self.start_pos, self.axis_xy), _polar(self.end_pos, self.axis_xy)
 
     def done(self, t: float) -> bool:
         """Whether the reference has reached its end."""
@@ -172,7 +184,7 @@ def path_length(start: np.ndarray, end: np.ndarray, axis_xy: tuple[float, float]
     if axis_xy is None:
         return float(np.linalg.norm(np.asarray(end) - np.asarray(start)))
     (r0, b0), (r1, b1) = _polar(start, axis_xy), _polar(end, axis_xy)
-    db = abs((b1 - b0 + math.pi) % (2 * math.pi) - math.pi)
+    db = abs(shorter_turn(b1 - b0))
     return math.sqrt((0.5 * (r0 + r1) * db) ** 2 + (r1 - r0) ** 2 + (float(end[2]) - float(start[2])) ** 2)
 
 
@@ -180,5 +192,5 @@ def segment_duration(start: np.ndarray, end: np.ndarray, yaw0: float, yaw1: floa
                      speed_m_s: float = MAX_SPEED_M_S, axis_xy: tuple[float, float] | None = None) -> float:
     """A duration that keeps peak linear speed and yaw rate under their limits (``axis_xy``: an arc move)."""
     dist = path_length(start, end, axis_xy)
-    dyaw = abs((yaw1 - yaw0 + math.pi) % (2 * math.pi) - math.pi)
+    dyaw = abs(shorter_turn(yaw1 - yaw0))
     return max(MIN_SEGMENT_S, 1.875 * dist / speed_m_s, 1.875 * dyaw / MAX_YAW_RATE_RAD_S)
