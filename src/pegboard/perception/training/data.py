@@ -25,9 +25,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
 import random
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -193,26 +194,54 @@ def sample_paths(root: Path, split: str) -> list[Path]:
 
 
 def render_split(root: Path, split: str, scenes: Sequence[Scene], *, randomise: bool, seed: int,
-                 progress: bool = True) -> list[Path]:
+                 progress: bool = True, jobs: int = 1) -> list[Path]:
     """Render ``scenes`` into ``root/split`` (skipping scenes already there) and return every sample path.
 
     ``randomise`` draws a domain-randomised appearance per scene from ``seed`` and the scene's index;
-    otherwise the cell's own look is used. Depth noise is seeded the same way.
+    otherwise the cell's own look is used. Depth noise is seeded the same way. ``jobs=2`` renders every other
+    scene in a spawned worker process (the renderer uses one core): each sample is a function of ``seed``, the
+    scene and its index only, so the files are the same either way.
     """
     from rich.progress import Progress
 
-    from pegboard.execution.render import ObservationRenderer, random_appearance
-
+    if jobs not in (1, 2):
+        raise ValueError(f"jobs={jobs}: rendering runs in 1 or 2 processes")
     out = root / split
     paths = [out / f"{s.id}.npz" for s in scenes]
     todo = [(k, s, p) for k, (s, p) in enumerate(zip(scenes, paths, strict=True)) if not p.exists()]
-    with ObservationRenderer() as renderer, Progress(disable=not progress) as bar:
+    with Progress(disable=not progress) as bar:
         task = bar.add_task(f"render {split}", total=len(todo))
+        if jobs == 1 or len(todo) < 2:
+            _render_samples(todo, randomise=randomise, seed=seed, advance=lambda: bar.advance(task))
+        else:
+            # spawn, not fork: a forked child would share this process's renderer and torch state.
+            pool = multiprocessing.get_context("spawn").Pool(processes=1)
+            try:
+                pending = pool.apply_async(_render_samples, (todo[1::2],), {"randomise": randomise, "seed": seed})
+                _render_samples(todo[0::2], randomise=randomise, seed=seed,
+                                advance=lambda: bar.advance(task, 2))
+                pending.get()
+                pool.close()
+            except BaseException:
+                pool.terminate()  # finished files are kept; a rerun renders only what is missing
+                raise
+            finally:
+                pool.join()
+            bar.update(task, completed=len(todo))
+    return paths
+
+
+def _render_samples(todo: Sequence[tuple[int, Scene, Path]], *, randomise: bool, seed: int,
+                    advance: Callable[[], None] | None = None) -> None:
+    """Render and write the ``(index, scene, path)`` items of :func:`render_split` (module level for a worker)."""
+    from pegboard.execution.render import ObservationRenderer, random_appearance
+
+    with ObservationRenderer() as renderer:
         for k, scene, path in todo:
             rng = np.random.default_rng([seed, k])
             look = random_appearance(scene, rng) if randomise else None
             render = renderer.render(scene, look, seed=int(rng.integers(2**31)), alone_counts=False)
             labels = label_render(scene, render.truth.instance_map, render.truth.part_ids)
             write_sample(path, RenderSample(scene.id, render.frame, render.truth.instance_map, labels))
-            bar.advance(task)
-    return paths
+            if advance is not None:
+                advance()

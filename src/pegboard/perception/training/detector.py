@@ -48,13 +48,16 @@ from pegboard.provenance import cpu_info
 
 log = logging.getLogger(__name__)
 
-TRAIN_STEPS = 1800
-"""Optimiser steps of the shipped run (batch :data:`BATCH_SIZE`: about 5 epochs of the 700 train renders)."""
+TRAIN_STEPS = 720
+"""Optimiser steps of the shipped run (batch :data:`BATCH_SIZE`: about 2 epochs of the 700 train renders).
+Chosen so that the whole ``pegboard train perception`` fits 90 minutes on 2 cores of the machines we have
+(a step costs 4-5.5 s on one of their threads); the earlier 1800-step run needed a 3x faster CPU for that."""
 BATCH_SIZE = 2
 """Full 640x480 frames per step."""
 LEARNING_RATE = 1e-3
 """AdamW peak learning rate, reached after :data:`WARMUP_STEPS` and decayed to 0 on a cosine."""
-WARMUP_STEPS = 150
+WARMUP_STEPS = 60
+"""Linear warm-up, 1/12 of the run."""
 WEIGHT_DECAY = 1e-4
 GRAD_CLIP_NORM = 5.0
 FLIP_PROBABILITY = 0.5

@@ -3,8 +3,9 @@
 Steps, each resumable (finished renders and training checkpoints are kept in ``data_root`` and ``run_dir``):
 
 1. render the perception ``train`` and ``val`` splits (:mod:`pegboard.perception.training.data`), after checking
-   that no reporting scene, nor a copy of one, is among them;
-2. fit the size calibration on ``train`` (:mod:`pegboard.perception.training.calibration`);
+   that no reporting scene, nor a copy of one, is among them (with ``jobs=2`` in two processes);
+2. fit the size calibration on ``train`` (:mod:`pegboard.perception.training.calibration`; with ``jobs=2`` in
+   the worker, before the CLIP model);
 3. train the Mask R-CNN detector (:func:`pegboard.perception.training.detector.train_detector`);
 4. train the CLIP semantic model, generic stage then domain fine-tuning
    (:func:`pegboard.perception.training.semantic.train_semantic`).
@@ -74,14 +75,13 @@ def train_perception(out_dir: Path, *, data_root: Path, run_dir: Path, seed: int
     val_scenes = perception_scenes("val", VAL_SCENES)
     check_disjoint([*train_scenes, *val_scenes], reporting_scenes())
     train_paths = render_split(data_root, "train", train_scenes, randomise=True, seed=PERCEPTION_TRAIN_SEED,
-                               progress=progress)
-    render_split(data_root, "val", val_scenes, randomise=True, seed=PERCEPTION_VAL_SEED, progress=progress)
+                               progress=progress, jobs=jobs)
+    render_split(data_root, "val", val_scenes, randomise=True, seed=PERCEPTION_VAL_SEED, progress=progress,
+                 jobs=jobs)
     timings["render_s"] = round(time.monotonic() - t0, 1)
-    t1 = time.monotonic()
-    fit_size_calibration(train_paths, train_scenes, out_dir / "size_calibration.json")
-    timings["calibration_s"] = round(time.monotonic() - t1, 1)
+    calibration = partial(fit_size_calibration, train_paths, train_scenes, out_dir / "size_calibration.json")
     detector, semantic, model_timings = train_models(data_root, out_dir, run_dir, seed=seed, threads=threads,
-                                                     jobs=jobs, progress=progress)
+                                                     jobs=jobs, progress=progress, calibration=calibration)
     timings.update(model_timings)
     timings["total_s"] = round(time.monotonic() - t0, 1)
     summary = {"seed": seed, "train_scenes": TRAIN_SCENES, "val_scenes": VAL_SCENES, "jobs": jobs,
@@ -92,14 +92,17 @@ def train_perception(out_dir: Path, *, data_root: Path, run_dir: Path, seed: int
 
 def train_models(data_root: Path, out_dir: Path, run_dir: Path, *, seed: int, threads: int | None, jobs: int,
                  progress: bool = True, detector_options: dict[str, Any] | None = None,
-                 semantic_options: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any],
-                                                                         dict[str, float]]:
+                 semantic_options: dict[str, Any] | None = None,
+                 calibration: Callable[[], Any] | None = None) -> tuple[dict[str, Any], dict[str, Any],
+                                                                        dict[str, float]]:
     """Train the detector and the CLIP model on ``data_root``'s renders into ``out_dir``.
 
     ``jobs=1`` trains one after the other in this process; ``jobs=2`` trains the CLIP model in a spawned
     worker while the detector trains here (with ``threads=None``, one torch thread each, so the two fill two
     cores). Either way both resume from ``run_dir``. ``detector_options`` and ``semantic_options`` pass extra
-    keyword arguments (step counts) to the two trainings. Returns both metrics dicts and the wall times.
+    keyword arguments (step counts) to the two trainings. ``calibration``, if given, runs first where the CLIP
+    model trains (it is short, and the detector is the longer training). Returns both metrics dicts and the
+    wall times.
     """
     from pegboard.perception.training.detector import train_detector
     from pegboard.perception.training.semantic import train_semantic
@@ -113,15 +116,22 @@ def train_models(data_root: Path, out_dir: Path, run_dir: Path, *, seed: int, th
                            run_dir=run_dir / "semantic", budget_s=SEMANTIC_BUDGET_S, threads=per_job_threads,
                            **(semantic_options or {}))
     t0 = time.monotonic()
+    calibration_s = 0.0
     if jobs == 1:
+        if calibration is not None:
+            _, calibration_s = _timed(calibration)
         detector, detector_s = _timed(detector_job, progress=progress)
         semantic, semantic_s = _timed(semantic_job, progress=progress)
     else:
         # spawn, not fork: a forked child would inherit this process's torch thread pool and any open renderer.
         pool = multiprocessing.get_context("spawn").Pool(processes=1)
         try:
+            # One worker runs its tasks in order: the calibration, then the CLIP model.
+            calibrated = pool.apply_async(_timed, (calibration,)) if calibration is not None else None
             pending = pool.apply_async(_timed, (semantic_job,), {"progress": False})
             detector, detector_s = _timed(detector_job, progress=progress)
+            if calibrated is not None:
+                _, calibration_s = calibrated.get()
             semantic, semantic_s = pending.get()
             pool.close()
         except BaseException:
@@ -130,7 +140,8 @@ def train_models(data_root: Path, out_dir: Path, run_dir: Path, *, seed: int, th
             raise
         finally:
             pool.join()
-    timings = {"detector_s": round(detector_s, 1), "semantic_s": round(semantic_s, 1),
+    timings = {"calibration_s": round(calibration_s, 1), "detector_s": round(detector_s, 1),
+               "semantic_s": round(semantic_s, 1),
                "models_s": round(time.monotonic() - t0, 1)}
     return detector, semantic, timings
 
