@@ -78,8 +78,8 @@ def test_rendering_refuses_other_job_counts(tmp_path: Path, train_suite: Suite) 
 
 @pytest.mark.slow
 def test_two_jobs_train_the_same_weights_as_one(tmp_path: Path, data_root: Path, train_suite: Suite) -> None:
-    options = {"detector_options": {"steps": 2, "batch_size": 1},
-               "semantic_options": {"steps": StageSteps(pretrain=2, frozen=1, full=1)}}
+    detector_options = {"steps": 2, "batch_size": 1}
+    semantic_options = {"steps": StageSteps(pretrain=2, frozen=1, full=1)}
     results = {}
     for jobs in (1, 2):
         out = tmp_path / f"out{jobs}"
@@ -87,7 +87,9 @@ def test_two_jobs_train_the_same_weights_as_one(tmp_path: Path, data_root: Path,
         calibration = partial(fit_size_calibration, [data_root / "train" / "a.npz"], [train_suite.scenes[0]],
                               out / "size_calibration.json")
         detector, semantic, wall = train_models(data_root, out, tmp_path / f"run{jobs}", seed=1, threads=1,
-                                                jobs=jobs, progress=False, calibration=calibration, **options)
+                                                jobs=jobs, progress=False, calibration=calibration,
+                                                detector_options=detector_options,
+                                                semantic_options=semantic_options)
         assert detector["steps_done"] == 2 and semantic["steps_done"] == {"pretrain": 2, "frozen": 1, "full": 1}
         assert set(wall) == {"calibration_s", "detector_s", "semantic_s", "models_s"}
         results[jobs] = out
