@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing
 import os
 import random
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +37,7 @@ import numpy as np
 from pegboard.model import Category, Dependency, Scene
 from pegboard.model.frame import CameraModel, RGBDFrame
 from pegboard.perception.standin import category_of, true_labels
+from pegboard.perception.training.beside import run_beside
 
 PERCEPTION_TRAIN_SEED = 6200
 PERCEPTION_VAL_SEED = 6300
@@ -214,19 +215,9 @@ def render_split(root: Path, split: str, scenes: Sequence[Scene], *, randomise: 
         if jobs == 1 or len(todo) < 2:
             _render_samples(todo, randomise=randomise, seed=seed, advance=lambda: bar.advance(task))
         else:
-            # spawn, not fork: a forked child would share this process's renderer and torch state.
-            pool = multiprocessing.get_context("spawn").Pool(processes=1)
-            try:
-                pending = pool.apply_async(_render_samples, (todo[1::2],), {"randomise": randomise, "seed": seed})
-                _render_samples(todo[0::2], randomise=randomise, seed=seed,
-                                advance=lambda: bar.advance(task, 2))
-                pending.get()
-                pool.close()
-            except BaseException:
-                pool.terminate()  # finished files are kept; a rerun renders only what is missing
-                raise
-            finally:
-                pool.join()
+            run_beside([partial(_render_samples, todo[1::2], randomise=randomise, seed=seed)],
+                       partial(_render_samples, todo[0::2], randomise=randomise, seed=seed,
+                               advance=lambda: bar.advance(task, 2)))
             bar.update(task, completed=len(todo))
     return paths
 

@@ -22,7 +22,6 @@ The outputs go to ``out_dir`` (the shipped copy is ``pegboard/data/models/percep
 from __future__ import annotations
 
 import json
-import multiprocessing
 import time
 from collections.abc import Callable
 from functools import partial
@@ -30,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from pegboard.io import atomic_write_text
+from pegboard.perception.training.beside import run_beside
 from pegboard.perception.training.data import (
     PERCEPTION_TRAIN_SEED,
     PERCEPTION_VAL_SEED,
@@ -123,23 +123,13 @@ def train_models(data_root: Path, out_dir: Path, run_dir: Path, *, seed: int, th
         detector, detector_s = _timed(detector_job, progress=progress)
         semantic, semantic_s = _timed(semantic_job, progress=progress)
     else:
-        # spawn, not fork: a forked child would inherit this process's torch thread pool and any open renderer.
-        pool = multiprocessing.get_context("spawn").Pool(processes=1)
-        try:
-            # One worker runs its tasks in order: the calibration, then the CLIP model.
-            calibrated = pool.apply_async(_timed, (calibration,)) if calibration is not None else None
-            pending = pool.apply_async(_timed, (semantic_job,), {"progress": False})
-            detector, detector_s = _timed(detector_job, progress=progress)
-            if calibrated is not None:
-                _, calibration_s = calibrated.get()
-            semantic, semantic_s = pending.get()
-            pool.close()
-        except BaseException:
-            # The worker keeps its checkpoints; stop it rather than wait for a training nobody will collect.
-            pool.terminate()
-            raise
-        finally:
-            pool.join()
+        # One worker runs its calls in order: the calibration, then the CLIP model.
+        worker_calls = [partial(_timed, calibration)] if calibration is not None else []
+        (detector, detector_s), done = run_beside([*worker_calls, partial(_timed, semantic_job, progress=False)],
+                                                  partial(_timed, detector_job, progress=progress))
+        if calibration is not None:
+            calibration_s = done[0][1]
+        semantic, semantic_s = done[-1]
     timings = {"calibration_s": round(calibration_s, 1), "detector_s": round(detector_s, 1),
                "semantic_s": round(semantic_s, 1),
                "models_s": round(time.monotonic() - t0, 1)}
