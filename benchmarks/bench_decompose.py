@@ -8,13 +8,15 @@ rerunning after an interruption continues, and rerunning a finished run replays 
     .venv/bin/python benchmarks/bench_decompose.py --write-coverage [--prune]
 
 ``--write-coverage`` replays every scene of each suite named in ``--suite`` (comma-separated, e.g.
-``bench100,stress,bench100@learned``; ``SUITE@learned`` perceives with learned perception from pixels, the rest
-with the stand-in) from the committed cache (perception seed 0) and writes the ids of the scenes it covers
-completely, per suite, to ``COVERAGE.json`` beside the entries (the committed-cache test replays the bench100
-ones); ``--prune`` also deletes entries no covered scene of those suites uses (stale prompts).
+``bench100,stress,bench100@learned``; ``SUITE@KIND`` perceives with the stage-P choice KIND, e.g. ``learned`` for
+learned perception from pixels or ``learned-pretrained`` for ablation A1; a bare suite uses the stand-in) from the
+committed cache (perception seed 0) and writes the ids of the scenes it covers completely, per suite, to
+``COVERAGE.json`` beside the entries (the committed-cache test replays the bench100 ones); ``--prune`` also deletes
+entries no covered scene of those suites uses (stale prompts).
 
 ``--perception learned`` records or replays stage D on learned perception's Observations (render, Mask R-CNN,
-CLIP, depth) instead of the stand-in's.
+CLIP, depth) instead of the stand-in's; ``learned-pretrained`` (A1) and ``learned-masks`` (the renderer's masks as
+detector) are its variants.
 """
 
 from __future__ import annotations
@@ -25,8 +27,17 @@ import logging
 from collections.abc import Callable
 from pathlib import Path
 
+from pegboard.evaluation.choices import LEARNED_PERCEPTION, PERCEPTION_CHOICES
 from pegboard.io import atomic_write_text
-from pegboard.llm import CacheMissError, CacheMode, ResponseCache, make_llm, packaged_cache_dir
+from pegboard.llm import (
+    CacheMissError,
+    CacheMode,
+    Completion,
+    LLMRequestError,
+    ResponseCache,
+    make_llm,
+    packaged_cache_dir,
+)
 from pegboard.llm.cache import CachedBackend
 from pegboard.llm.embedded import EmbeddedLlama
 from pegboard.model import Observation, Scene
@@ -58,8 +69,8 @@ def main() -> None:
     parser.add_argument("--replay", action="store_true", help="serve only from the cache; a miss is an error")
     parser.add_argument("--perception-profile", default="finetuned", help="noisy-truth stand-in profile")
     parser.add_argument("--perception-seed", type=int, default=0)
-    parser.add_argument("--perception", default="noisy-truth", choices=("noisy-truth", "learned"),
-                        help="stage P: the stand-in, or learned perception from pixels")
+    parser.add_argument("--perception", default="noisy-truth", choices=PERCEPTION_CHOICES,
+                        help="stage P: the stand-in, or learned perception from pixels (and its variants)")
     parser.add_argument("--write-coverage", action="store_true", help="write COVERAGE.json of the cache (see above)")
     parser.add_argument("--prune", action="store_true", help="with --write-coverage: delete unused entries")
     args = parser.parse_args()
@@ -88,26 +99,32 @@ def main() -> None:
 
 
 def _perceiver(kind: str, profile: str, seed: int) -> Callable[[Scene], Observation]:
-    """Scene -> Observation for a perception kind (``noisy-truth`` or ``learned``)."""
-    if kind == "learned":
+    """Scene -> Observation for a stage-P choice (one of ``PERCEPTION_CHOICES``)."""
+    if kind in LEARNED_PERCEPTION:
         from pegboard.evaluation.stages import perceive_learned
 
-        return lambda scene: perceive_learned(scene, seed=seed)
+        detector, semantic = LEARNED_PERCEPTION[kind]
+        return lambda scene: perceive_learned(scene, detector=detector, semantic=semantic, seed=seed)
+    if kind != "noisy-truth":
+        raise SystemExit(f"unknown perception {kind!r}; known: {', '.join(PERCEPTION_CHOICES)}")
     return NoisyTruthPerception(profile=profile, seed=seed).observe
 
 
 class _RecordingCache(ResponseCache):
-    """A read-only response cache that remembers which keys were read."""
+    """A read-only response cache that remembers which keys were read (completions and recorded refusals alike:
+    both are entries a covered scene needs)."""
 
     def __init__(self, directory: Path) -> None:
         super().__init__(None, [directory])
         self.used: set[str] = set()
 
-    def get(self, key: str):  # type: ignore[no-untyped-def]
-        hit = super().get(key)
-        if hit is not None:
+    def lookup(self, key: str) -> Completion | LLMRequestError | None:
+        """The entry for ``key`` (see :meth:`ResponseCache.lookup`), remembering the key when there is one.
+        ``CachedBackend`` reads through ``lookup``, so this is the method that must record."""
+        found = super().lookup(key)
+        if found is not None:
             self.used.add(key)
-        return hit
+        return found
 
 
 def write_coverage(suites: str, cache_dir: Path, profile: str, seed: int, *, prune: bool) -> None:

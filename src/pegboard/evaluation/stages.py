@@ -10,7 +10,7 @@ import functools
 from dataclasses import dataclass
 from typing import Any
 
-from pegboard.evaluation.choices import PERCEPTION_CHOICES
+from pegboard.evaluation.choices import LEARNED_PERCEPTION, PERCEPTION_CHOICES
 from pegboard.evaluation.pipeline import PipelineConfig, PipelineError, StageChoice, StageRegistry
 from pegboard.model import GlobalPlan, LocalPlanSet, Observation, Scene
 from pegboard.planning.decompose.loop import PAIR_DEADLINE_S
@@ -248,11 +248,9 @@ def perception_choice(name: str, *, profile: str = "finetuned", seed: int = 0) -
     render's depth-noise seed. ``profile`` is the stand-in's noise profile."""
     if name == "noisy-truth":
         return StageChoice("noisy-truth", {"profile": profile, "seed": seed})
-    options = {"learned": ("maskrcnn", "finetuned"), "learned-masks": ("masks", "finetuned"),
-               "learned-pretrained": ("maskrcnn", "pretrained")}
-    if name not in options:
+    if name not in LEARNED_PERCEPTION:
         raise PipelineError(f"unknown perception {name!r}; known: {', '.join(PERCEPTION_CHOICES)}")
-    detector, semantic = options[name]
+    detector, semantic = LEARNED_PERCEPTION[name]
     return StageChoice("learned", {"detector": detector, "semantic": semantic, "seed": seed})
 
 
