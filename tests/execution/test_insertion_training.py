@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -204,8 +205,13 @@ def test_curriculum_advances_during_a_run(reference: TrainResult) -> None:
     assert all(s["episodes"] > 0 for s in stages)
 
 
-def test_same_seed_same_weights_other_seed_other_weights(reference: TrainResult, tmp_path: Path) -> None:
+def test_same_seed_same_weights_other_seed_other_weights(reference: TrainResult, tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where SB3's default logger would make a folder
     again = train_insertion(tmp_path / "again", seed=0, **TINY)
+    assert list(scratch.iterdir()) == []
     assert _same_weights(reference.out_dir, again.out_dir)
     assert again.metrics is not None and reference.metrics is not None
     assert _comparable(again.metrics) == _comparable(reference.metrics)

@@ -61,6 +61,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from pegboard.execution.insertion.env import (
@@ -979,6 +980,9 @@ def train_insertion(out_dir: Path, *, seed: int = 0, total_steps: int, n_envs: i
                         max_grad_norm=ppo.max_grad_norm, seed=seed, device="cpu", verbose=0,
                         policy_kwargs={"net_arch": {"pi": list(ppo.net_arch_pi), "vf": list(ppo.net_arch_vf)},
                                        "activation_fn": activation, "log_std_init": ppo.log_std_init})
+            # A logger with no outputs: SB3's default one creates an empty /tmp/SB3-<time> folder on every learn().
+            # The run's own record is the checkpoint and the curve; nothing here draws on an RNG.
+            model.set_logger(Logger(folder=None, output_formats=[]))
             if ppo.init_action_mean is not None:
                 with torch.no_grad():  # before a checkpoint's weights, which replace it on a resume
                     head = cast(torch.nn.Linear, model.policy.action_net)
