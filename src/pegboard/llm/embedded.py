@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import time
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -116,6 +117,9 @@ class EmbeddedLlama:
             )
         except (ValueError, RuntimeError) as err:
             raise LLMUnavailableError(f"embedded backend: cannot load {path}: {err}") from err
+        # Free the model when this backend goes, or at interpreter exit while modules still exist: llama-cpp's own
+        # __del__ then runs during shutdown, after its ctypes helpers are gone, and prints a TypeError traceback.
+        weakref.finalize(self, self._llama.close)
         logger.info("loaded %s in %.1f s", path.name, time.perf_counter() - started)
         return self._llama
 
