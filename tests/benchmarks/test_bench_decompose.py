@@ -51,7 +51,7 @@ def test_recording_cache_sees_the_completions_and_refusals_a_replay_reads(tmp_pa
     writer.put_refusal(refused, LLMRequestError("exceeds context window"))
 
     recording = bench()._RecordingCache(tmp_path)
-    llm = CachedBackend(_NeverCalledBackend(), recording, mode=CacheMode.REPLAY)  # type: ignore[arg-type]
+    llm = CachedBackend(_NeverCalledBackend(), recording, mode=CacheMode.REPLAY)
     assert llm.complete("answered").cached
     with pytest.raises(LLMRequestError, match="context window"):
         llm.complete("refused")
