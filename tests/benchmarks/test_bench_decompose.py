@@ -5,9 +5,7 @@ would empty the committed cache."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from functools import cache
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 
@@ -17,18 +15,11 @@ from pegboard.llm import CacheMode, CompletionRequest, LLMRequestError, Response
 from pegboard.llm.base import Completion
 from pegboard.llm.cache import CachedBackend
 
-BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_decompose.py"
 
-
-@cache
-def bench() -> ModuleType:
-    """The benchmark script as a module."""
-    spec = importlib.util.spec_from_file_location("bench_decompose", BENCH)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+@pytest.fixture(scope="module")
+def bench(benchmark_script: Callable[[str], ModuleType]) -> ModuleType:
+    """``benchmarks/bench_decompose.py`` as a module."""
+    return benchmark_script("bench_decompose")
 
 
 class _NeverCalledBackend:
@@ -40,7 +31,7 @@ class _NeverCalledBackend:
         raise AssertionError(f"the model was called for {prompt!r}")
 
 
-def test_recording_cache_sees_the_completions_and_refusals_a_replay_reads(tmp_path: Path) -> None:
+def test_recording_cache_sees_the_completions_and_refusals_a_replay_reads(bench: ModuleType, tmp_path: Path) -> None:
     writer = ResponseCache(tmp_path)
     answered = CompletionRequest(prompt="answered").key("fake", "fake-1")
     refused = CompletionRequest(prompt="refused").key("fake", "fake-1")
@@ -50,7 +41,7 @@ def test_recording_cache_sees_the_completions_and_refusals_a_replay_reads(tmp_pa
                                    completion_tokens=1, latency_s=0.0))
     writer.put_refusal(refused, LLMRequestError("exceeds context window"))
 
-    recording = bench()._RecordingCache(tmp_path)
+    recording = bench._RecordingCache(tmp_path)
     llm = CachedBackend(_NeverCalledBackend(), recording, mode=CacheMode.REPLAY)
     assert llm.complete("answered").cached
     with pytest.raises(LLMRequestError, match="context window"):
@@ -58,10 +49,10 @@ def test_recording_cache_sees_the_completions_and_refusals_a_replay_reads(tmp_pa
     assert recording.used == {answered, refused}
 
 
-def test_every_learned_perception_choice_has_a_perceiver() -> None:
+def test_every_learned_perception_choice_has_a_perceiver(bench: ModuleType) -> None:
     from pegboard.evaluation.choices import PERCEPTION_CHOICES
 
     for kind in PERCEPTION_CHOICES:
-        assert callable(bench()._perceiver(kind, "finetuned", 0))
+        assert callable(bench._perceiver(kind, "finetuned", 0))
     with pytest.raises(SystemExit, match="unknown perception 'pixels'"):
-        bench()._perceiver("pixels", "finetuned", 0)
+        bench._perceiver("pixels", "finetuned", 0)

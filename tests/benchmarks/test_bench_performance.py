@@ -3,33 +3,25 @@ counted, never used as a time. No timing is asserted."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from functools import cache
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 
 import pytest
 
-BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_performance.py"
 RATIO_FIELDS = ("ratio_of_medians", "ratio_of_means", "median_per_scene_ratio")
 
 
-@cache
-def bench() -> ModuleType:
-    """The benchmark script as a module."""
-    spec = importlib.util.spec_from_file_location("bench_performance", BENCH)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve their module while the file executes
-    spec.loader.exec_module(module)
-    return module
+@pytest.fixture(scope="module")
+def bench(benchmark_script: Callable[[str], ModuleType]) -> ModuleType:
+    """``benchmarks/bench_performance.py`` as a module."""
+    return benchmark_script("bench_performance")
 
 
-def test_tiny_run_reports_every_planner_with_ratios(tmp_path: Path) -> None:
+def test_tiny_run_reports_every_planner_with_ratios(bench: ModuleType, tmp_path: Path) -> None:
     out = tmp_path / "perf.json"
-    m = bench()
+    m = bench
     assert m.main(["--limit", "1", "--sizes", "2", "--repeats", "2", "--timeout", "60", "--no-progress",
                    "--json", str(out)]) == 0
     report = json.loads(out.read_text(encoding="utf-8"))
@@ -70,8 +62,8 @@ FAKE_ROWS = [
 """Hand-written scene rows (a fake run) for the summary arithmetic."""
 
 
-def test_a_timeout_is_counted_and_left_out_of_times_and_ratios() -> None:
-    summary = bench().summarise(FAKE_ROWS, ["C0-excl", "C1"])["C1"]
+def test_a_timeout_is_counted_and_left_out_of_times_and_ratios(bench: ModuleType) -> None:
+    summary = bench.summarise(FAKE_ROWS, ["C0-excl", "C1"])["C1"]
     assert summary["timeouts"] == 1 and summary["answered"] == 2
     assert summary["median_s"] == 2.5 and summary["max_s"] == 3.0
     # Matched against C0-excl on the two scenes C1 answered (1.0 and 4.0 s), not on the one it timed out.
@@ -80,8 +72,8 @@ def test_a_timeout_is_counted_and_left_out_of_times_and_ratios() -> None:
     assert summary["median_per_scene_ratio"] == pytest.approx((3.0 + 0.5) / 2)
 
 
-def test_a_spent_htn_budget_is_a_timeout_without_a_time() -> None:
-    m = bench()
+def test_a_spent_htn_budget_is_a_timeout_without_a_time(bench: ModuleType) -> None:
+    m = bench
     scene = m.load_suite("bench100").scenes[0]
     call = m.c1_plan(m.observe(scene), scene.task.instruction, 1e-9)
     assert call.status == m.TIMEOUT
